@@ -150,9 +150,10 @@ def run_one_node(verb: str, type_: str, params: dict, attach=None, stop_after_s:
 
 
 def run_record(args) -> int:
-    from tools.client import GraphClient, GraphError
+    from tools.client import GraphError
+    from .launch import attached_graph
     try:
-        attach = GraphClient(args.graph).attachment()
+        attach = attached_graph(args.graph or "-")
     except GraphError as exc:
         return fail(str(exc))
     params = {"output_dir": str(Path(args.output_dir).resolve()), "name": args.name, "compression": args.compression,
