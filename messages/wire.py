@@ -90,6 +90,7 @@ class Message:
 
     SCHEMA: typing.ClassVar[str] = ""
     VERSION: typing.ClassVar[int] = 0
+    REGISTRY: typing.ClassVar[str] = "data"
 
     session: str = dataclasses.field(default="", kw_only=True)
     capture_ns: int = dataclasses.field(default=0, kw_only=True)
@@ -111,30 +112,38 @@ class Meta:
 
 # ---------------------------------------------------------------- registry
 
-_REGISTRY: dict[str, dict[int, type[Message]]] = {}
+#: Schema registries: ``"data"`` holds the graph's topics' messages (``types.py``), ``"control"`` the
+#: launcher's channels' (``control.py``). A decoder looks in one only, so a data port never decodes a
+#: control message and the other way round.
+_REGISTRIES: dict[str, dict[str, dict[int, type[Message]]]] = {"data": {}, "control": {}}
 
 
-def register(cls: type[Message]) -> type[Message]:
-    """Class decorator adding a message class to the schema registry."""
-    if not cls.SCHEMA or cls.VERSION < 1:
-        raise TypeError(f"{cls.__name__} needs SCHEMA and VERSION >= 1")
-    _REGISTRY.setdefault(cls.SCHEMA, {})[cls.VERSION] = cls
-    _FIELDS.pop(cls, None)
-    return cls
+def register(cls: type[Message] | None = None, *, registry: str = "data"):
+    """Class decorator adding a message class to a schema registry (``@register`` or
+    ``@register(registry="control")``)."""
+    def add(cls: type[Message]) -> type[Message]:
+        if not cls.SCHEMA or cls.VERSION < 1:
+            raise TypeError(f"{cls.__name__} needs SCHEMA and VERSION >= 1")
+        cls.REGISTRY = registry
+        _REGISTRIES[registry].setdefault(cls.SCHEMA, {})[cls.VERSION] = cls
+        _FIELDS.pop(cls, None)
+        return cls
+    return add if cls is None else add(cls)
 
 
-def schema_class(schema: str, version: int) -> type[Message]:
-    versions = _REGISTRY.get(schema)
+def schema_class(schema: str, version: int, registry: str = "data") -> type[Message]:
+    known = _REGISTRIES[registry]
+    versions = known.get(schema)
     if versions is None:
-        raise DecodeError("schema", f"unknown schema {schema!r} (known: {sorted(_REGISTRY)})")
+        raise DecodeError("schema", f"unknown schema {schema!r} (known: {sorted(known)})")
     cls = versions.get(version)
     if cls is None:
         raise DecodeError("version", f"{schema} version {version} not supported (supported: {sorted(versions)})")
     return cls
 
 
-def registered_schemas() -> dict[str, list[int]]:
-    return {name: sorted(v) for name, v in sorted(_REGISTRY.items())}
+def registered_schemas(registry: str = "data") -> dict[str, list[int]]:
+    return {name: sorted(v) for name, v in sorted(_REGISTRIES[registry].items())}
 
 
 @dataclass(frozen=True)
@@ -265,7 +274,7 @@ def encode(topic: str, msg: Message, *, seq: int, source: str, pub_id: int,
     buffers (no copy) and must not be modified until sent.
     """
     cls = type(msg)
-    if _REGISTRY.get(cls.SCHEMA, {}).get(cls.VERSION) is not cls:
+    if _REGISTRIES[getattr(cls, "REGISTRY", "data")].get(cls.SCHEMA, {}).get(cls.VERSION) is not cls:
         raise EncodeError(f"{cls.__name__} is not a registered message class")
     body: dict[str, Any] = {}
     descs: list[dict[str, Any]] = []
@@ -410,14 +419,15 @@ def decode_header(raw) -> dict:
     return header
 
 
-def decode(frames: Sequence) -> tuple[Message, Meta]:
+def decode(frames: Sequence, *, registry: str = "data") -> tuple[Message, Meta]:
     """Decode one received multipart message into ``(message, meta)``.
 
     ``frames`` are ``zmq.Frame`` objects (``recv_multipart(copy=False)``) or
     bytes. Arrays in the result are read-only views of those frames.
+    ``registry`` names the schemas this channel carries (``"data"`` or ``"control"``).
     """
     topic, header = _topic_and_header(frames)
-    cls = schema_class(header["schema"], header["version"])
+    cls = schema_class(header["schema"], header["version"], registry)
     body = header["body"]
     descs = header["buffers"]
     buffers = frames[2:]

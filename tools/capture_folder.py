@@ -39,31 +39,14 @@ from pathlib import Path
 
 import numpy as np
 
+from messages.types import Frame
+
 FORMAT = "lightstage-capture/1"
 FRAME_FIELDS = ("exposure_s", "gain", "black_level", "white_level")
 
 
 class ManifestError(ValueError):
     """A capture folder that cannot be processed (the message names the file and field)."""
-
-
-@dataclass
-class FolderFrame:
-    """A photograph with the fields of a Frame message (so the separator's code applies)."""
-
-    camera: str
-    pattern: str
-    polarization: str
-    step: int
-    exposure_s: float
-    gain: float
-    black_level: float
-    white_level: float
-    radiance_scale: float
-    noise: dict
-    image: np.ndarray
-    session: str
-    file: str = ""
 
 
 @dataclass
@@ -77,7 +60,8 @@ class CaptureFolder:
     K: np.ndarray
     pose: np.ndarray
     calibration: dict
-    frames: list[FolderFrame]
+    frames: list  # Frame messages, as a camera would have sent them (so the separator's code applies)
+    files: list[str] = field(default_factory=list)  # the image file of each frame
     scene: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     saturated_pixels: dict[str, int] = field(default_factory=dict)
@@ -182,7 +166,7 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
     session = str(doc.get("session", folder.name))
     camera = str(doc.get("camera", "cam0"))
     out = CaptureFolder(folder, session, camera, layout, patterns, bit_depth, K, pose,
-                        dict(doc.get("calibration", {}) or {}), [], dict(doc.get("scene", {}) or {}))
+                        dict(doc.get("calibration", {}) or {}), [], [], dict(doc.get("scene", {}) or {}))
     seen = set()
     shape = None
     for i, fd in enumerate(frames_doc):
@@ -232,9 +216,13 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
         sat = int(np.sum(np.any(img >= values["white_level"], axis=-1) if img.ndim == 3 else img >= values["white_level"]))
         if sat:
             out.saturated_pixels[fname] = sat
-        out.frames.append(FolderFrame(camera, pattern, pol, i, float(values["exposure_s"]), float(values["gain"]),
-                                      float(values["black_level"]), float(values["white_level"]), radiance_scale,
-                                      noise, img, session, fname))
+        out.frames.append(Frame(camera=camera, pattern=pattern, polarization=pol, step=i,
+                                exposure_s=float(values["exposure_s"]), gain=float(values["gain"]),
+                                black_level=float(values["black_level"]), white_level=float(values["white_level"]),
+                                bit_depth=16 if img.dtype == np.uint16 else 8 if img.dtype == np.uint8 else 32,
+                                intrinsics=K.ravel().tolist(), pose=pose.ravel().tolist(), noise=noise,
+                                radiance_scale=radiance_scale, backend="folder", image=img, session=session))
+        out.files.append(fname)
         if progress:
             progress(i + 1, len(frames_doc))
     missing = [f"{p}/{pol}" for p in patterns for pol in ("cross", "parallel") if (p, pol) not in seen]
@@ -255,7 +243,7 @@ def export_session(recording, session: str, out: Path, *, camera: str | None = N
                    progress=None) -> list[Path]:
     """Write a recorded session's frames as capture folders (one per camera); returns the folders."""
     from messages.wire import decode
-    from nodes.recorder.mcapfile import open_recording
+    from messages.recording import open_recording
 
     rec = open_recording(recording)
     start = None
@@ -341,11 +329,12 @@ def process_folder(folder: Path, out_root: Path | None, *, workers: int | None =
 
     Returns (MapsResult, sidecar, CaptureFolder).
     """
-    from nodes.roughness.pipeline import Separated, SessionInfo, process
+    from nodes.roughness.pipeline import SessionInfo, process
     from nodes.separator.separate import PairError, separate
 
     cap = load_folder(folder, progress=progress)
     by = {(f.pattern, f.polarization): f for f in cap.frames}
+    file_of = {(f.pattern, f.polarization): name for f, name in zip(cap.frames, cap.files)}
     frames = {}
     noise = None
     units = "radiance"
@@ -357,8 +346,9 @@ def process_folder(folder: Path, out_root: Path | None, *, workers: int | None =
             sep = separate(c, p, specular_leak=float(cap.calibration.get("specular_leak", 0.0)),
                            diffuse_leak=float(cap.calibration.get("diffuse_leak", 0.0)))
         except PairError as exc:
-            raise ManifestError(f"{folder}: {c.file} and {p.file}: {exc}") from None
-        frames[pattern] = Separated(sep.specular, sep.diffuse, sep.saturated)
+            raise ManifestError(f"{folder}: {file_of[(pattern, 'cross')]} and {file_of[(pattern, 'parallel')]}: "
+                                f"{exc}") from None
+        frames[pattern] = sep
         noise, units = sep.noise, sep.units
     info = SessionInfo(session=cap.session, camera=cap.camera, layout=cap.layout, patterns=cap.patterns,
                        bit_depth=cap.bit_depth, K=cap.K, pose=cap.pose, noise=noise or {}, units=units,

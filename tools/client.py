@@ -5,32 +5,19 @@ Used by the CLI verbs (``node``, ``topic``, ``capture``), the demo and tests.
 
 from __future__ import annotations
 
-import json
+import itertools
 import time
 from typing import Iterator
 
-import msgpack
 import zmq
 
-from messages.wire import DecodeError, Message, Meta, decode
-from tools.launch.graph import run_base
-from tools.launch.supervisor import _alive
+from messages.control import QUERY_TOPIC, Query, QueryReply, decode_control, encode_control, plain
+from messages.wire import DecodeError, Message, Meta, decode, new_pub_id
+from tools.launch.registry import running_graphs
 
 
 class GraphError(RuntimeError):
     """No graph, several graphs, or the launcher did not answer."""
-
-
-def running_graphs() -> list[dict]:
-    out = []
-    for reg in sorted(run_base().glob("*/graph.json")):
-        try:
-            info = json.loads(reg.read_text())
-        except (OSError, ValueError):
-            continue
-        if _alive(info.get("pid", -1)):
-            out.append(info)
-    return out
 
 
 def find_graph(graph_id: str | None = None) -> dict:
@@ -52,21 +39,28 @@ class GraphClient:
     def __init__(self, graph_id: str | None = None, info: dict | None = None):
         self.info = info or find_graph(graph_id)
         self.zctx = zmq.Context.instance()
+        self._pub_id = new_pub_id()
+        self._seq = itertools.count()
 
     def request(self, op: str, timeout_s: float = 5.0, **kw):
+        """One Query to the launcher (``messages/control.py``); its result, or GraphError with the reason."""
         sock = self.zctx.socket(zmq.REQ)
         sock.setsockopt(zmq.LINGER, 0)
         sock.connect(self.info["query"])
         try:
-            sock.send(msgpack.packb({"op": op, **kw}, use_bin_type=True))
+            sock.send_multipart(encode_control(Query(op=op, args=plain(kw)), source="client", pub_id=self._pub_id,
+                                               seq=next(self._seq), topic=QUERY_TOPIC))
             if not sock.poll(int(timeout_s * 1000)):
                 raise GraphError(f"launcher did not answer {op!r} within {timeout_s:.0f} s")
-            reply = msgpack.unpackb(sock.recv(), raw=False)
+            try:
+                reply, _ = decode_control(sock.recv_multipart(copy=False), (QueryReply,), topic=QUERY_TOPIC)
+            except DecodeError as exc:
+                raise GraphError(f"unreadable answer from the launcher: {exc}") from None
         finally:
             sock.close()
-        if not reply.get("ok"):
-            raise GraphError(reply.get("error") or f"{op} failed")
-        return reply.get("result")
+        if not reply.ok:
+            raise GraphError(reply.error or f"{op} failed")
+        return reply.result
 
     def wait_ready(self, timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from nodes.recorder.mcapfile import RecordingError, open_recording
+from messages.recording import RecordingError, open_recording
 from nodes.runtime import NodeLogic, main
 from .spec import SPEC
 

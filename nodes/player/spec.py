@@ -5,7 +5,7 @@ from nodes.runtime.spec import NodeSpec, Param, Pub
 
 def recorded_publications(params: dict) -> dict:
     """The topics the player will publish, read from the recording (port = published topic)."""
-    from nodes.recorder.mcapfile import RecordingError, open_recording
+    from messages.recording import RecordingError, open_recording
     if not params.get("file"):
         raise ValueError("the player needs a recording: set its 'file' parameter")
     try:

@@ -1,7 +1,8 @@
 """Recorder node: writes the graph's messages to MCAP files, verbatim.
 
-Subscribes (reliable, undecoded) to the topics of its ``topics`` parameter
-(names or globs); publishes nothing but its log and stats. File layout in
-``mcapfile.py``; a writer thread behind a bounded queue keeps the sockets
+Subscribes ``topics`` (reliable, undecoded) to the topics of its ``topics`` parameter
+(names or globs); publishes nothing but its log and stats. The format is
+:mod:`messages.recording`; ``writer.py`` writes it (direct I/O, zero-copy
+frames); a writer thread behind a bounded queue keeps the sockets
 drained, and a full queue slows the publishers (nothing is dropped).
 """

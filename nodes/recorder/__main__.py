@@ -10,7 +10,7 @@ from pathlib import Path
 
 from messages.wire import DecodeError, decode
 from nodes.runtime import NodeLogic, main
-from .mcapfile import RecordingWriter
+from .writer import RecordingWriter
 from .spec import SPEC
 
 

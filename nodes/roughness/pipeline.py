@@ -17,15 +17,6 @@ from .mapfiles import write_maps
 
 
 @dataclass
-class Separated:
-    """What the pipeline needs of one pattern (a SeparatedFrame has these fields)."""
-
-    specular: np.ndarray
-    diffuse: np.ndarray
-    saturated: np.ndarray | None = None
-
-
-@dataclass
 class SessionInfo:
     session: str
     camera: str
@@ -51,9 +42,13 @@ def program_and_lut(layout: Layout, patterns, bit_depth: int):
     return _PROGRAMS[key]
 
 
-def process(info: SessionInfo, frames: dict[str, Separated], *, out_root: Path | None, workers: int | None = None,
+def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: int | None = None,
             min_confidence: float = 0.5) -> tuple[MapsResult, dict]:
-    """Estimate the maps of one camera's session; write them under ``out_root`` if given."""
+    """Estimate the maps of one camera's session; write them under ``out_root`` if given.
+
+    ``frames`` maps pattern id -> what the separator made of it: a SeparatedFrame message or the
+    separator's ``Separated`` (``specular``, ``diffuse`` and ``saturated`` are used).
+    """
     t0 = time.monotonic()
     program, lut = program_and_lut(info.layout, info.patterns, info.bit_depth)
     sat = None

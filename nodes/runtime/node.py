@@ -30,11 +30,12 @@ import time
 import traceback
 from typing import Any, Callable
 
-import msgpack
 import zmq
 
+from messages.control import (TO_NODE, CommandReply, GraphReady, NodeBye, NodeCommand, NodeHello, NodeReady,
+                              NodeShutdown, decode_control, encode_control, plain)
 from messages.types import Log, Stats
-from messages.wire import DecodeError, Message, Meta, new_pub_id
+from messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
 from .spec import NodeSpec, ParamError, resolve_topic
 from .transport import Counters, PublishAborted, Publisher, SeqTracker, Subscription
 from .wiring import PubWiring, Wiring
@@ -105,19 +106,6 @@ def _fmt(v) -> str:
     return repr(s) if " " in s else s
 
 
-def _jsonable(fields: dict) -> dict:
-    """Log fields as msgpack-safe values (anything odd becomes its str)."""
-    out = {}
-    for k, v in fields.items():
-        if isinstance(v, (str, int, float, bool)) or v is None:
-            out[str(k)] = v
-        elif isinstance(v, (list, tuple)) and all(isinstance(x, (str, int, float, bool)) for x in v):
-            out[str(k)] = list(v)
-        else:
-            out[str(k)] = str(v)
-    return out
-
-
 class Timer:
     def __init__(self, due: float, fn: Callable[[], None], period: float | None):
         self.due, self.fn, self.period, self.cancelled = due, fn, period, False
@@ -173,6 +161,9 @@ class NodeRunner(Context):
         self._ready_sent = False
         self._graph_ready = False
         self.handler_errors = 0
+        self.control_errors = 0  # control messages refused (unreadable or not for a node)
+        self._control_pub_id = new_pub_id()
+        self._control_seq = itertools.count()
         self.log = Logger(self.name, self.params["log_level"], sink=self._publish_log)
         self.zctx = zmq.Context()
         self.publisher: Publisher | None = None
@@ -253,7 +244,7 @@ class NodeRunner(Context):
         self._in_log_publish = True
         try:
             self.publisher.publish(self.topic("log"),
-                                   Log(level=level, event=event, text=text, fields=_jsonable(fields),
+                                   Log(level=level, event=event, text=text, fields=plain(fields),
                                        capture_ns=time.time_ns()),
                                    should_stop=self._give_up_sending,
                                    join_timeout_s=min(1.0, self.params["join_timeout_s"]),
@@ -288,50 +279,61 @@ class NodeRunner(Context):
             self.control = self.zctx.socket(zmq.DEALER)
             self.control.setsockopt(zmq.LINGER, 500)
             self.control.connect(self.wiring.control)
-            self._control_send({"op": "hello", "name": self.name, "pid": os.getpid(),
-                                "endpoints": self.publisher.endpoints})
+            self._control_send(NodeHello(name=self.name, pid=os.getpid(), token=self.wiring.token,
+                                         endpoints=dict(self.publisher.endpoints)))
 
-    def _control_send(self, obj: dict) -> None:
-        if self.control is not None:
-            try:
-                self.control.send(msgpack.packb(obj, use_bin_type=True, default=str), zmq.NOBLOCK)
-            except zmq.ZMQError:
-                pass
+    def _control_send(self, msg: Message) -> None:
+        """One control message to the launcher (``messages/control.py``), never blocking."""
+        if self.control is None:
+            return
+        try:
+            frames = encode_control(msg, source=self.name, pub_id=self._control_pub_id, seq=next(self._control_seq))
+        except EncodeError as exc:  # a command result that cannot travel: say so instead
+            if not isinstance(msg, CommandReply):
+                raise
+            frames = encode_control(CommandReply(name=msg.name, token=msg.token, id=msg.id, ok=False,
+                                                 error=f"result cannot be sent: {exc}"),
+                                    source=self.name, pub_id=self._control_pub_id, seq=next(self._control_seq))
+        try:
+            self.control.send_multipart(frames, zmq.NOBLOCK)
+        except zmq.ZMQError:
+            pass
 
     def _handle_control(self) -> None:
-        while True:
+        for _ in range(1000):
             try:
-                raw = self.control.recv(zmq.NOBLOCK)
+                frames = self.control.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 return
             try:
-                req = msgpack.unpackb(raw, raw=False)
-                op = req["op"]
-            except Exception:
-                self.log.warning("node.bad_control", "unreadable control message ignored")
+                msg, _ = decode_control(frames, TO_NODE)
+            except DecodeError as exc:
+                self.control_errors += 1
+                if self.control_errors <= 5 or self.control_errors % 100 == 0:
+                    self.log.warning("node.bad_control", f"control message refused: {exc}", count=self.control_errors)
                 continue
-            if op == "graph_ready":
+            if isinstance(msg, GraphReady):
                 if not self._graph_ready:
                     self._graph_ready = True
                     self._call(self.logic.on_graph_ready)
-            elif op == "command":
-                self._run_command(req)
-            elif op == "shutdown":
-                self.stop("launcher asked")
+            elif isinstance(msg, NodeCommand):
+                self._run_command(msg)
+            elif isinstance(msg, NodeShutdown):
+                self.stop("launcher asked" + (f": {msg.reason}" if msg.reason else ""))
 
-    def _run_command(self, req: dict) -> None:
-        rid = req.get("id")
+    def _run_command(self, cmd: NodeCommand) -> None:
+        reply = dict(name=self.name, token=self.wiring.token, id=cmd.id)
         try:
-            result = self.logic.on_command(str(req.get("name")), dict(req.get("args") or {}))
-            reply = {"op": "reply", "id": rid, "ok": True, "result": result}
+            result = self.logic.on_command(cmd.name, dict(cmd.args))
+            out = CommandReply(**reply, ok=True, result=plain(result))
         except CommandError as exc:
-            reply = {"op": "reply", "id": rid, "ok": False, "error": str(exc)}
+            out = CommandReply(**reply, ok=False, error=str(exc))
         except Exception as exc:  # noqa: BLE001 - a bad command must not kill the node
             self.handler_errors += 1
-            self.log.error("node.handler_error", f"command {req.get('name')!r} failed: {exc!r}",
+            self.log.error("node.handler_error", f"command {cmd.name!r} failed: {exc!r}",
                            traceback=traceback.format_exc(limit=5))
-            reply = {"op": "reply", "id": rid, "ok": False, "error": f"{type(exc).__name__}: {exc}"}
-        self._control_send(reply)
+            out = CommandReply(**reply, ok=False, error=f"{type(exc).__name__}: {exc}")
+        self._control_send(out)
 
     def _call(self, fn, *args) -> None:
         try:
@@ -348,7 +350,7 @@ class NodeRunner(Context):
             return
         if all(not self.publisher.missing_joins(t) for t in self.publisher.topics):
             self._ready_sent = True
-            self._control_send({"op": "ready", "name": self.name})
+            self._control_send(NodeReady(name=self.name, token=self.wiring.token))
             if self.control is None and not self._graph_ready:
                 self._graph_ready = True
                 self._call(self.logic.on_graph_ready)
@@ -356,14 +358,14 @@ class NodeRunner(Context):
     def _publish_stats(self) -> None:
         if "stats" not in self._ports:
             return
-        extra = {"handler_errors": self.handler_errors, "pid": os.getpid(),
+        extra = {"handler_errors": self.handler_errors, "control_errors": self.control_errors, "pid": os.getpid(),
                  "log_counts": dict(self.log.counts)}
         try:
             extra.update(self.logic.stats_extra())
         except Exception as exc:  # noqa: BLE001
             extra["stats_extra_error"] = repr(exc)
         msg = Stats(uptime_s=time.monotonic() - self.started, period_s=self.params["stats_period_s"],
-                    topics=self.counters.as_dict(), extra=_jsonable_deep(extra), capture_ns=time.time_ns())
+                    topics=self.counters.as_dict(), extra=plain(extra), capture_ns=time.time_ns())
         self.publish("stats", msg)
 
     def _run_timers(self) -> None:
@@ -453,7 +455,7 @@ class NodeRunner(Context):
             self._publish_stats()
         except (PublishAborted, zmq.ZMQError):
             pass
-        self._control_send({"op": "bye", "name": self.name, "reason": self._stop_reason})
+        self._control_send(NodeBye(name=self.name, token=self.wiring.token, reason=self._stop_reason))
         for s in self.subs:
             s.close()
         if self.publisher is not None:
@@ -462,16 +464,6 @@ class NodeRunner(Context):
             self.control.close()
         self.zctx.term()
         return 0
-
-
-def _jsonable_deep(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable_deep(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable_deep(v) for v in obj]
-    if isinstance(obj, (str, int, float, bool)) or obj is None:
-        return obj
-    return str(obj)
 
 
 def _hard_exit_after(seconds: float) -> None:

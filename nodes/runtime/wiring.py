@@ -49,6 +49,8 @@ class Wiring:
     control: str | None = None
     graph_id: str = ""
     run_dir: str = ""
+    #: secret of this spawn of the node: proves to the launcher that control messages come from it
+    token: str = ""
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True)

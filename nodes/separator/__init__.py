@@ -1,6 +1,7 @@
 """Separator node: pairs cross and parallel frames and splits diffuse from specular.
 
-Subscribes ``frames`` (Frame, from every camera) and ``session``
-(SessionStart); publishes ``separated`` (SeparatedFrame). Pure logic in
-``separate.py``.
+Subscribes ``frames`` (Frame, from every camera), ``session``
+(SessionStart) and ``end`` (SessionEnd, optional); publishes ``separated``
+(SeparatedFrame). Pure logic: ``separate.py`` (the formulas),
+``pairing.py`` (the session bookkeeping, a state machine).
 """

@@ -12,7 +12,7 @@ S stays signed: clamping before the moments are formed biases every ratio.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,12 +23,15 @@ class PairError(ValueError):
 
 @dataclass
 class Separated:
+    """One pattern's specular and diffuse: what :func:`separate` gives and the roughness pipeline takes
+    (a SeparatedFrame message has the same fields)."""
+
     specular: np.ndarray  # float32, signed
     diffuse: np.ndarray  # float32
-    saturated: np.ndarray  # uint8, 1 where either photograph clipped
-    units: str
-    dn_per_unit: float
-    noise: dict  # the sensor model in these units (see SeparatedFrame.noise)
+    saturated: np.ndarray | None = None  # uint8, 1 where either photograph clipped
+    units: str = "dn_per_s"
+    dn_per_unit: float = 1.0
+    noise: dict = field(default_factory=dict)  # the sensor model in these units (see SeparatedFrame.noise)
 
 
 def linear(frame) -> tuple[np.ndarray, float]:
@@ -55,7 +58,7 @@ def check_pair(cross, parallel, *, exposure_rtol: float = 1e-6) -> None:
 
 def separate(cross, parallel, *, specular_leak: float = 0.0, diffuse_leak: float = 0.0,
              exposure_rtol: float = 1e-6) -> Separated:
-    """Separate a pair of Frame messages (or anything with their fields)."""
+    """Separate a pair of Frame messages."""
     check_pair(cross, parallel, exposure_rtol=exposure_rtol)
     c, scale = linear(cross)
     p, _ = linear(parallel)

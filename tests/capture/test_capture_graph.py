@@ -11,8 +11,8 @@ from messages.types import Frame
 from nodes.camera.sim.rig import SensorParams, SimRig
 from nodes.camera.sim.scenes import SimCamera
 from nodes.roughness.mapfiles import read_maps
-from nodes.roughness.pipeline import Separated, SessionInfo, process
-from nodes.separator.separate import separate
+from nodes.roughness.pipeline import SessionInfo, process
+from nodes.separator.separate import Separated, separate
 from tests.conftest import ROOT
 from tools.verbs.capture import capture
 

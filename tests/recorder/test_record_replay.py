@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from nodes.recorder.mcapfile import open_recording, recover
+from messages.recording import open_recording, recover
 from nodes.roughness.mapfiles import read_maps
 from tests.conftest import ROOT
 from tools.verbs.bag import summarize

@@ -1,13 +1,9 @@
-"""`lightstage node list`, `topic list/info/hz/echo` against a running graph, and the plain decode."""
+"""`lightstage node list`, `topic list/info/hz/echo` against a running graph."""
 
 import json
 import os
 import subprocess
 import sys
-
-import msgpack
-import numpy as np
-import zmq
 
 from tests.conftest import ROOT
 
@@ -68,30 +64,3 @@ def test_no_graph_running(run_dir):
     proc = subprocess.run([sys.executable, "-m", "tools.cli", "node", "list"], cwd=ROOT, capture_output=True,
                           text=True, timeout=30)
     assert proc.returncode == 1 and "no running graph found" in proc.stderr
-
-
-def test_plain_msgpack_numpy_decode_of_a_published_frame(launch):
-    """Follow messages/README.md with nothing but zmq, msgpack and numpy."""
-    la = launch(GRAPH)
-    la.wait_ready()
-    endpoint = json.loads(cli("topic", "list", "--json"))
-    endpoint = next(t for t in endpoint if t["name"] == "frames")["publishers"][0]["endpoints"]["lossy"]
-    ctx = zmq.Context()
-    sub = ctx.socket(zmq.SUB)
-    sub.subscribe(b"frames")
-    sub.connect(endpoint)
-    assert sub.poll(10000)
-    topic, header_raw, *buffers = sub.recv_multipart()
-    sub.close(); ctx.term()
-    header = msgpack.unpackb(header_raw, raw=False)
-    assert topic == b"frames"
-    assert set(header) == {"schema", "version", "seq", "capture_ns", "publish_ns", "source", "pub_id",
-                           "session", "body", "buffers"}
-    assert (header["schema"], header["version"], header["source"]) == ("Frame", 1, "src")
-    assert len(buffers) == len(header["buffers"]) == 1
-    desc = header["buffers"][0]
-    assert desc["field"] == "image"
-    img = np.frombuffer(buffers[0], dtype=np.dtype(desc["dtype"])).reshape(desc["shape"])
-    rows, cols = np.mgrid[0:48, 0:64]
-    assert np.array_equal(img, (rows * 7 + cols) % 251)
-    assert header["body"]["camera"] == "src" and len(header["body"]["intrinsics"]) == 9

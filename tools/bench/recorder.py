@@ -80,7 +80,7 @@ SETTINGS = {"default": {}, "buffered": {"io": "buffered"},
 def recorder_run(folder: Path, count: int, setting: str) -> dict:
     import secrets
     import signal
-    from nodes.recorder.mcapfile import open_recording
+    from messages.recording import open_recording
     from tools.client import GraphClient, GraphError
     out = folder / f"rec-{setting}"
     launch = folder / "bench.yaml"

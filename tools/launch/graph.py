@@ -19,7 +19,6 @@ import os
 import pkgutil
 import secrets
 import socket
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,13 +26,14 @@ import nodes
 from nodes.runtime.spec import NodeSpec, ParamError, is_glob, match_topics, resolve_topic
 from nodes.runtime.wiring import PubWiring, SubWiring, Wiring
 from .parse import LaunchDescription, LaunchError, NodeDecl
+from .registry import run_base
 
 
 def available_types() -> list[str]:
-    """Node types: packages under ``nodes/`` that have a ``spec`` module."""
+    """Node types: packages under ``nodes/`` with a ``spec`` module and a ``__main__`` (``runtime`` is none)."""
     base = Path(nodes.__file__).parent
     return sorted(m.name for m in pkgutil.iter_modules([str(base)])
-                  if m.ispkg and (base / m.name / "spec.py").exists())
+                  if m.ispkg and (base / m.name / "spec.py").exists() and (base / m.name / "__main__.py").exists())
 
 
 def node_spec(type_name: str) -> NodeSpec | None:
@@ -213,15 +213,6 @@ def build(desc: LaunchDescription, attach: AttachedGraph | None = None) -> Graph
     if problems:
         raise LaunchError(problems)
     return Graph(description=desc, nodes=gnodes, topics=topics, attached=attach)
-
-
-def run_base() -> Path:
-    """Where running graphs keep their sockets and registry (private to this user)."""
-    root = os.environ.get("LIGHTSTAGE_RUN_DIR") or os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
-    base = Path(root) / f"lightstage-{os.getuid()}"
-    base.mkdir(mode=0o700, exist_ok=True)
-    os.chmod(base, 0o700)
-    return base
 
 
 def _free_tcp_port(host: str) -> int:

@@ -65,7 +65,7 @@ def progress(done: int, total: int | None, what: str) -> None:
 
 def summarize(path) -> dict:
     from messages.wire import DecodeError, decode
-    from nodes.recorder.mcapfile import open_recording
+    from messages.recording import open_recording
 
     rec = open_recording(path)
     counts: Counter = Counter()
@@ -108,7 +108,7 @@ def summarize(path) -> dict:
 
 
 def run_info(args) -> int:
-    from nodes.recorder.mcapfile import RecordingError
+    from messages.recording import RecordingError
     try:
         info = summarize(args.file)
     except RecordingError as exc:
@@ -176,7 +176,7 @@ def run_play(args) -> int:
 
 
 def run_recover(args) -> int:
-    from nodes.recorder.mcapfile import recover
+    from messages.recording import recover
     src = Path(args.file)
     if not src.exists():
         return fail(f"{src}: no such file")
@@ -188,7 +188,7 @@ def run_recover(args) -> int:
 
 
 def run_export(args) -> int:
-    from nodes.recorder.mcapfile import RecordingError
+    from messages.recording import RecordingError
     from tools.capture_folder import export_session
     try:
         written = export_session(args.file, args.session, Path(args.out), camera=args.camera, fmt=args.format,

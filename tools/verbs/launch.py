@@ -8,7 +8,8 @@ import time
 
 from tools.client import GraphClient, GraphError
 from tools.launch import LaunchError, assign_endpoints, build, load
-from tools.launch.supervisor import Supervisor, cleanup_stale
+from tools.launch.registry import cleanup_stale
+from tools.launch.supervisor import Supervisor
 from .common import fail, print_json, resolve_launch_file
 
 
@@ -71,7 +72,7 @@ def run_graph(graph, graph_id: str | None = None, stop_after_s: float = 0.0) -> 
 
 
 def _watch(sup, graph, stop_after_s: float) -> None:
-    from tools.client import running_graphs
+    from tools.launch.registry import running_graphs
     deadline = time.monotonic() + stop_after_s if stop_after_s else None
     while not sup.stopping:
         if deadline is not None and time.monotonic() >= deadline:

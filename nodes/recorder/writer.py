@@ -1,35 +1,13 @@
-"""Recordings: MCAP files holding the graph's messages verbatim.
+"""The recorder's writer: MCAP files in the format of :mod:`messages.recording`, at the disk's speed.
 
-Layout (profile ``lightstage``):
-
-* one **channel** per topic, ``message_encoding = "msgpack"``, no schema;
-  channel metadata ``lightstage_schema`` and ``lightstage_version`` name the
-  wire schema (``messages/README.md``);
-* each **message**'s data is a msgpack array of ``bin`` values,
-  ``[header, buffer_0, buffer_1, ...]``: the multipart message exactly as it
-  was received, without its topic frame (the channel has the topic). Replay
-  sends these bytes back out unchanged. ``log_time`` is the header's
-  ``capture_ns`` (``publish_ns`` if that is 0), ``publish_time`` its
-  ``publish_ns``, ``sequence`` the publisher's ``seq``;
-* **metadata** ``lightstage``: software version, host and start time;
-  ``session:<id>``: layout hash, pattern set, cameras and calibration of each
-  session; ``recorder_stats``: per-topic counts and drops (sequence gaps),
-  written at every split and at the end;
-* **attachments** ``launch.json`` (the graph as run: launch file, overrides,
-  every node's resolved parameters, topics) and ``launch.yaml`` (the launch
-  file's text), when the recorder runs inside a launched graph.
-
-Files are chunked. Small messages share chunks of ``chunk_size`` bytes,
-compressed (``lz4``, ``zstd`` or none); a message of ``chunk_size`` or more
-(a frame) gets a chunk of its own, written with ``os.writev`` straight from
-the received buffers, and is compressed only with ``compress_large`` (noisy
-16-bit photographs shrink ~5 % with lz4 and ~27 % with zstd, at a large cost
-in throughput: ``python -m tools.bench.recorder`` measures it). Every chunk
-goes to the operating system as soon as it is complete, so a killed recorder
-leaves every complete chunk readable (:func:`open_recording` falls back to a
-sequential read), and :func:`recover` rewrites such a file as a complete,
-indexed one. The files follow the MCAP specification and read with the
-``mcap`` library.
+Small messages share chunks of ``chunk_size`` bytes, compressed (``lz4``,
+``zstd`` or none); a message of ``chunk_size`` or more (a frame) gets a
+chunk of its own, written with ``os.writev`` straight from the received
+buffers, and is compressed only with ``compress_large`` (noisy 16-bit
+photographs shrink ~5 % with lz4 and ~27 % with zstd, at a large cost in
+throughput: ``python -m tools.bench.recorder`` measures it). Every chunk
+goes to the operating system as soon as it is complete, so a killed
+recorder leaves every complete chunk readable.
 
 **Direct I/O** (``io="direct"``, the recorder's default where the file
 system allows it): the file is written with ``O_DIRECT``, past the page
@@ -38,91 +16,31 @@ kernel write-back, and the memory a long capture streams through is not
 left dirty in the cache. ``O_DIRECT`` needs every write to start and end on
 a 4 KiB boundary of the file and of memory. The writer therefore closes
 every chunk (and every metadata or attachment record) with a **padding
-record** -- opcode ``0x80`` (the specification reserves 0x80-0xFF for
-application extensions; the mcap readers step over records they do not
-know), content: zero bytes -- that ends on a 4 KiB file offset, and puts one in
-front of each large chunk so that the frame's pixels fall at a file offset
-congruent to their address in the received buffer: they then go from the
-socket's buffer to the disk with no copy; only the few KiB around them pass
-through an aligned staging buffer. The end of the file (summary, footer)
-is written without ``O_DIRECT``, so the file ends exactly at its magic.
-``io="buffered"`` writes no padding records, for tools that reject records
-outside the specification's own opcodes; ``bag recover`` also writes none.
+record** (:data:`messages.recording.PADDING_OPCODE`, content: zero bytes)
+that ends on a 4 KiB file offset, and puts one in front of each large chunk
+so that the frame's pixels fall at a file offset congruent to their address
+in the received buffer: they then go from the socket's buffer to the disk
+with no copy; only the few KiB around them pass through an aligned staging
+buffer. The end of the file (summary, footer) is written without
+``O_DIRECT``, so the file ends exactly at its magic. ``io="buffered"``
+writes no padding records, for tools that reject records outside the
+specification's own opcodes.
 """
 
 from __future__ import annotations
 
 import errno
 import fcntl
-import glob
 import json
 import mmap
 import os
 import struct
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
-PROFILE = "lightstage"
-ENCODING = "msgpack"
-
-
-class RecordingError(ValueError):
-    """A file that is not a readable lightstage recording (message says why)."""
-
-
-# ---------------------------------------------------------------- message payloads
-
-
-def pack_frames(frames) -> bytes:
-    """msgpack array of bin: ``[header, *buffers]`` (bytes-likes) -> bytes, one copy."""
-    parts = [b"\xdd" + struct.pack(">I", len(frames))]
-    for f in frames:
-        mv = memoryview(f).cast("B")
-        parts.append(b"\xc6" + struct.pack(">I", len(mv)))
-        parts.append(mv)
-    return b"".join(parts)
-
-
-def unpack_frames(data) -> list[memoryview]:
-    """Inverse of :func:`pack_frames`, as views into ``data`` (no copy). Accepts any msgpack
-    array of bin (8/16/32-bit length forms)."""
-    mv = memoryview(data).cast("B")
-    try:
-        tag = mv[0]
-        if 0x90 <= tag <= 0x9F:
-            n, i = tag & 0x0F, 1
-        elif tag == 0xDC:
-            n, i = struct.unpack_from(">H", mv, 1)[0], 3
-        elif tag == 0xDD:
-            n, i = struct.unpack_from(">I", mv, 1)[0], 5
-        else:
-            raise RecordingError(f"message data is not a msgpack array (tag 0x{tag:02x})")
-        out = []
-        for _ in range(n):
-            tag = mv[i]
-            if tag == 0xC4:
-                ln, i = mv[i + 1], i + 2
-            elif tag == 0xC5:
-                ln, i = struct.unpack_from(">H", mv, i + 1)[0], i + 3
-            elif tag == 0xC6:
-                ln, i = struct.unpack_from(">I", mv, i + 1)[0], i + 5
-            else:
-                raise RecordingError(f"message frame is not msgpack bin (tag 0x{tag:02x})")
-            if i + ln > len(mv):
-                raise RecordingError("message data is truncated")
-            out.append(mv[i:i + ln])
-            i += ln
-    except (IndexError, struct.error):
-        raise RecordingError("message data is truncated") from None
-    return out
-
-
-# ---------------------------------------------------------------- writing
+from messages.recording import ENCODING, PADDING_OPCODE, PROFILE, SCHEMA_KEY, VERSION_KEY, frame_parts
 
 MAGIC = b"\x89MCAP0\r\n"
-PADDING_OPCODE = 0x80  # application range: MCAP readers skip it
 ALIGN = 4096  # O_DIRECT alignment of file offsets, lengths and memory (the largest common block size)
 ZERO_COPY_MIN = 64 << 10  # buffers this large go to the disk straight from where they lie
 
@@ -538,8 +456,7 @@ class RecordingWriter:
     def _channel(self, topic: str, schema: str, version: int) -> int:
         cid = self._channels.get(topic)
         if cid is None:
-            cid = self._writer.register_channel(topic, ENCODING, {"lightstage_schema": schema,
-                                                                    "lightstage_version": str(version)})
+            cid = self._writer.register_channel(topic, ENCODING, {SCHEMA_KEY: schema, VERSION_KEY: str(version)})
             self._channels[topic] = cid
         return cid
 
@@ -549,10 +466,7 @@ class RecordingWriter:
             self.split()
         cid = self._channel(topic, header["schema"], header["version"])
         before = self._writer.pos
-        parts = [b"\xdd" + struct.pack(">I", len(payload))]  # the msgpack array of bin, unjoined
-        for f in payload:
-            parts.append(b"\xc6" + struct.pack(">I", len(memoryview(f).cast("B"))))
-            parts.append(f)
+        parts = frame_parts(payload)
         self._writer.add_message(cid, header["capture_ns"] or header["publish_ns"], header["publish_ns"],
                                  header["seq"], parts)
         self.messages += 1
@@ -601,191 +515,3 @@ class RecordingWriter:
 
 
 # ---------------------------------------------------------------- reading
-
-
-@dataclass
-class Recorded:
-    topic: str
-    schema: str
-    log_time: int
-    publish_time: int
-    sequence: int
-    data: bytes
-
-    def payload(self) -> list[memoryview]:
-        return unpack_frames(self.data)
-
-
-@dataclass
-class Recording:
-    """A recording (one file or a split set) opened for reading."""
-
-    files: list[Path]
-    complete: bool = True  # False when a file had no summary (a killed recorder) and was read sequentially
-    channels: dict[str, str] = field(default_factory=dict)  # topic -> schema
-    metadata: dict[str, dict] = field(default_factory=dict)
-    attachments: dict[str, bytes] = field(default_factory=dict)
-
-    def messages(self, topics=None) -> Iterator[Recorded]:
-        """Messages in log-time order within each file (files in split order)."""
-        from fnmatch import fnmatchcase
-
-        for path in self.files:
-            for rec in _iter_file(path, self):
-                if topics is None or any(fnmatchcase(rec.topic, t) for t in topics):
-                    yield rec
-
-
-def expand(paths) -> list[Path]:
-    """Files of a recording: paths, globs, or a split set's first file (its siblings follow)."""
-    if isinstance(paths, (str, Path)):
-        paths = [paths]
-    out: list[Path] = []
-    for p in paths:
-        hits = sorted(glob.glob(str(p))) if any(c in str(p) for c in "*?[") else [str(p)]
-        for h in hits:
-            path = Path(h)
-            if not path.exists():
-                raise RecordingError(f"{path}: no such recording")
-            out.append(path)
-            stem = path.name[:-5] if path.name.endswith(".mcap") else path.name
-            siblings = sorted(path.parent.glob(f"{stem}-[0-9][0-9][0-9].mcap"))
-            out.extend(s for s in siblings if s not in out)
-    if not out:
-        raise RecordingError(f"no recording matches {paths}")
-    return out
-
-
-def open_recording(paths) -> Recording:
-    files = expand(paths)
-    rec = Recording(files)
-    for path in files:
-        _scan_file(path, rec)
-    return rec
-
-
-def _scan_file(path: Path, rec: Recording) -> None:
-    """Channels, metadata and attachments of a file (summary if present, else a sequential scan)."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
-    with open(path, "rb") as fh:
-        try:
-            reader = make_reader(fh)
-            summary = reader.get_summary()
-            if summary is None:
-                raise McapError("no summary")
-            for ch in summary.channels.values():
-                rec.channels[ch.topic] = ch.metadata.get("lightstage_schema", "")
-            for m in reader.iter_metadata():
-                rec.metadata[m.name] = dict(m.metadata)
-            for a in reader.iter_attachments():
-                rec.attachments[a.name] = a.data
-            return
-        except Exception:  # noqa: BLE001 - a truncated file: fall back to a sequential scan
-            rec.complete = False
-    for record in _stream(path):
-        _note(record, rec)
-
-
-def _note(record, rec: Recording) -> None:
-    from mcap.records import Attachment, Channel, Metadata
-
-    if isinstance(record, Channel):
-        rec.channels[record.topic] = record.metadata.get("lightstage_schema", "")
-    elif isinstance(record, Metadata):
-        rec.metadata[record.name] = dict(record.metadata)
-    elif isinstance(record, Attachment):
-        rec.attachments[record.name] = record.data
-
-
-def _stream(path: Path, emit_chunks: bool = False):
-    """Every record of a file in order, stopping quietly at a truncated end."""
-    from mcap.exceptions import McapError
-    from mcap.stream_reader import StreamReader
-
-    with open(path, "rb") as fh:
-        try:
-            for record in StreamReader(fh, emit_chunks=emit_chunks).records:
-                yield record
-        except (McapError, EOFError, ValueError, struct.error):
-            return
-
-
-def _iter_file(path: Path, rec: Recording) -> Iterator[Recorded]:
-    from mcap.reader import make_reader
-    from mcap.records import Channel, Message
-
-    with open(path, "rb") as fh:
-        try:
-            reader = make_reader(fh)
-            if reader.get_summary() is not None:
-                for schema, ch, m in reader.iter_messages(log_time_order=True):
-                    yield Recorded(ch.topic, ch.metadata.get("lightstage_schema", ""), m.log_time, m.publish_time,
-                                   m.sequence, m.data)
-                return
-        except Exception:  # noqa: BLE001 - no summary: read in file order below
-            pass
-    channels: dict[int, Channel] = {}
-    for record in _stream(path):
-        if isinstance(record, Channel):
-            channels[record.id] = record
-        elif isinstance(record, Message) and record.channel_id in channels:
-            ch = channels[record.channel_id]
-            yield Recorded(ch.topic, ch.metadata.get("lightstage_schema", ""), record.log_time,
-                           record.publish_time, record.sequence, record.data)
-
-
-def recover(src: Path, dst: Path, *, compression: str = "lz4") -> dict:
-    """Rewrite a recording cut short (killed recorder) as a complete, indexed file.
-
-    Keeps every message of every complete chunk, every channel, metadata and
-    attachment record that made it to disk. Returns counts.
-    """
-    from mcap.records import Attachment, Channel, Chunk, Message, Metadata
-    from mcap.stream_reader import breakup_chunk
-    from mcap.writer import CompressionType, Writer
-
-    counts = {"chunks": 0, "messages": 0, "metadata": 0, "attachments": 0, "channels": 0}
-    channels: dict[int, Channel] = {}
-    out_ids: dict[int, int] = {}
-    with open(dst, "wb") as fh:
-        w = Writer(fh, compression={"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD,
-                                    "none": CompressionType.NONE}[compression])
-        w.start(profile=PROFILE, library="lightstage bag recover (mcap-python)")
-
-        def message(m: Message):
-            ch = channels.get(m.channel_id)
-            if ch is None:
-                return
-            if m.channel_id not in out_ids:
-                out_ids[m.channel_id] = w.register_channel(ch.topic, ch.message_encoding, 0, dict(ch.metadata))
-                counts["channels"] += 1
-            w.add_message(out_ids[m.channel_id], log_time=m.log_time, data=m.data, publish_time=m.publish_time,
-                          sequence=m.sequence)
-            counts["messages"] += 1
-
-        for record in _stream(src, emit_chunks=True):
-            if isinstance(record, Chunk):
-                try:
-                    inner = breakup_chunk(record, validate_crc=True)
-                except Exception:  # noqa: BLE001 - a damaged chunk is not a complete one
-                    continue
-                counts["chunks"] += 1
-                for r in inner:
-                    if isinstance(r, Channel):
-                        channels[r.id] = r
-                    elif isinstance(r, Message):
-                        message(r)
-            elif isinstance(record, Channel):
-                channels[record.id] = record
-            elif isinstance(record, Message):
-                message(record)
-            elif isinstance(record, Metadata):
-                w.add_metadata(record.name, dict(record.metadata))
-                counts["metadata"] += 1
-            elif isinstance(record, Attachment):
-                w.add_attachment(record.create_time, record.log_time, record.name, record.media_type, record.data)
-                counts["attachments"] += 1
-        w.finish()
-    return counts

@@ -6,8 +6,8 @@ from mcap.reader import make_reader
 
 from messages.types import Frame
 from messages.wire import decode, decode_raw, encode
-from nodes.recorder.mcapfile import (ALIGN, PADDING_OPCODE, DirectFile, RecordingWriter, expand, open_recording,
-                                     pack_frames, recover, unpack_frames)
+from messages.recording import PADDING_OPCODE, expand, open_recording, pack_frames, recover, unpack_frames
+from nodes.recorder.writer import ALIGN, DirectFile, RecordingWriter
 
 
 def message(i, size=(64, 64)):

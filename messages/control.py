@@ -1,0 +1,187 @@
+"""The launcher's two channels: the control channel (launcher <-> nodes) and the query socket (tools -> launcher).
+
+Both carry wire-format messages (:mod:`messages.wire`: ``[topic, msgpack
+header]``, no buffers), encoded and decoded by the same code as the data
+topics, so they get the same validation and the same :class:`DecodeError`
+naming the field. ``messages/CONTROL.md`` specifies them for clients in any
+language.
+
+Control channel (topic ``control``), a ZeroMQ ROUTER bound by the launcher,
+one DEALER per node:
+
+==================  ==========  ==================================================
+message             direction   meaning
+==================  ==========  ==================================================
+``NodeHello``       node ->     I am up: name, pid, the token of my wiring, endpoints
+``NodeReady``       node ->     every subscriber wired to my topics has joined
+``GraphReady``      -> node     every node is ready (on_graph_ready runs)
+``NodeCommand``     -> node     run a command (``lightstage capture`` ...), id'd
+``CommandReply``    node ->     the command's result or error, same id
+``NodeShutdown``    -> node     stop now
+``NodeBye``         node ->     I am stopping (why)
+==================  ==========  ==================================================
+
+A node proves who it is with the ``token`` the launcher wrote into its
+wiring file (a new one per spawn): messages with a wrong token are refused
+and counted, so no other process can take over a node's commands.
+
+Query socket (topic ``query``), a ROUTER bound by the launcher; a tool sends
+one ``Query`` (``op`` + ``args``) on a REQ socket and gets one
+``QueryReply`` (``ok``, ``result`` or ``error``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+from .wire import DecodeError, Message, Meta, decode, encode, register
+
+CONTROL_TOPIC = "control"
+QUERY_TOPIC = "query"
+
+
+@register(registry="control")
+@dataclass
+class NodeHello(Message):
+    """A node process is up. ``token`` is the one its wiring file holds; ``endpoints`` what it bound."""
+
+    SCHEMA = "NodeHello"
+    VERSION = 1
+
+    name: str
+    pid: int
+    token: str
+    endpoints: dict[str, str]
+
+
+@register(registry="control")
+@dataclass
+class NodeReady(Message):
+    """Every subscriber wired to the node's topics has joined (its first publishes will not be missed)."""
+
+    SCHEMA = "NodeReady"
+    VERSION = 1
+
+    name: str
+    token: str
+
+
+@register(registry="control")
+@dataclass
+class GraphReady(Message):
+    """Every node of the graph is ready."""
+
+    SCHEMA = "GraphReady"
+    VERSION = 1
+
+
+@register(registry="control")
+@dataclass
+class NodeCommand(Message):
+    """Run command ``name`` with ``args``; the node answers with a CommandReply of the same ``id``."""
+
+    SCHEMA = "NodeCommand"
+    VERSION = 1
+
+    id: int
+    name: str
+    args: dict[str, Any] = field(default_factory=dict)
+
+
+@register(registry="control")
+@dataclass
+class CommandReply(Message):
+    """The answer to NodeCommand ``id``: ``result`` when ``ok``, else ``error`` says why."""
+
+    SCHEMA = "CommandReply"
+    VERSION = 1
+
+    name: str
+    token: str
+    id: int
+    ok: bool
+    result: Any = None
+    error: str = ""
+
+
+@register(registry="control")
+@dataclass
+class NodeShutdown(Message):
+    """Stop now (the node runs on_stop and exits)."""
+
+    SCHEMA = "NodeShutdown"
+    VERSION = 1
+
+    reason: str = ""
+
+
+@register(registry="control")
+@dataclass
+class NodeBye(Message):
+    """The node is stopping."""
+
+    SCHEMA = "NodeBye"
+    VERSION = 1
+
+    name: str
+    token: str
+    reason: str = ""
+
+
+@register(registry="control")
+@dataclass
+class Query(Message):
+    """A tool's request to the launcher: ``op`` (graph, nodes, topics, topic_info, logs, command, shutdown) and
+    its ``args``; see ``messages/CONTROL.md``."""
+
+    SCHEMA = "Query"
+    VERSION = 1
+
+    op: str
+    args: dict[str, Any] = field(default_factory=dict)
+
+
+@register(registry="control")
+@dataclass
+class QueryReply(Message):
+    """The launcher's answer to one Query."""
+
+    SCHEMA = "QueryReply"
+    VERSION = 1
+
+    ok: bool
+    result: Any = None
+    error: str = ""
+
+
+#: What each side may receive.
+TO_LAUNCHER = (NodeHello, NodeReady, CommandReply, NodeBye)
+TO_NODE = (GraphReady, NodeCommand, NodeShutdown)
+
+
+def encode_control(msg: Message, *, source: str, pub_id: int, seq: int, topic: str = CONTROL_TOPIC) -> list:
+    """Frames of one control (or, with ``topic=QUERY_TOPIC``, query) message."""
+    return encode(topic, msg, seq=seq, source=source, pub_id=pub_id)
+
+
+def decode_control(frames: Sequence, allowed: Sequence[type], topic: str = CONTROL_TOPIC) -> tuple[Message, Meta]:
+    """Decode one message of a launcher channel; anything but ``allowed`` types on ``topic`` is a DecodeError."""
+    msg, meta = decode(frames, registry="control")
+    if meta.topic != topic:
+        raise DecodeError("topic", f"expected {topic!r} on this channel, got {meta.topic!r}")
+    if not isinstance(msg, tuple(allowed)):
+        raise DecodeError("schema", f"{meta.schema} is not accepted here (accepted: "
+                                    f"{', '.join(c.SCHEMA for c in allowed)})")
+    return msg, meta
+
+
+def plain(obj):
+    """``obj`` as plain msgpack-able values (str keys; anything unknown becomes its str)."""
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    return str(obj)

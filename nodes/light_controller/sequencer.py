@@ -1,0 +1,343 @@
+"""The capture session as a pure state machine: events in, actions out (``nodes/runtime/machine.py``).
+
+One session shows every (polarization, pattern) step in order::
+
+    idle --Start--> preparing --every camera Ready--> showing --Shown--> settling
+         --settle_s--> exposing --every camera Delivered--> showing (next step) ... --last step--> idle
+                                 --error or frame_timeout_s--> showing (same step, attempt 1) or abort
+
+* **preparing**: the SessionStart is out; the lights stay dark until every
+  camera has answered it (``Ready``), for at most ``ready_timeout_s``
+  (0: do not wait, for cameras that never answer).
+* **showing**: the device was asked to show the step (action ``Show``); its
+  answer is ``Shown`` (latch time) or ``ShowFailed``.
+* **settling**: ``settle_s`` after the latch, the state is announced
+  (``PublishState``).
+* **exposing**: waiting for every camera's frame of this step, for at most
+  ``frame_timeout_s``; a camera's error or the timeout retries the step once,
+  a second failure aborts the session.
+
+Every end (complete or aborted) turns the lights off (``LightsOff``) and
+publishes a SessionEnd (``PublishEnd``); the outcome is kept for the
+``result`` command (:meth:`Sequencer.result`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from nodes.runtime.machine import Log, Tick
+
+MAX_RESULTS = 32
+
+
+# ---------------------------------------------------------------- events
+
+
+@dataclass(frozen=True)
+class Start:
+    session: str
+    steps: tuple[tuple[str, str], ...]  # (polarization, pattern), in capture order
+    cameras: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Ready:
+    """A camera's answer to the SessionStart (a FrameNotice of step -1)."""
+
+    session: str
+    camera: str
+    ok: bool
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class Delivered:
+    """A camera's receipt for one step (a FrameNotice of step >= 0)."""
+
+    session: str
+    camera: str
+    step: int
+    ok: bool
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class Shown:
+    latched_ns: int
+
+
+@dataclass(frozen=True)
+class ShowFailed:
+    error: str
+
+
+@dataclass(frozen=True)
+class DeviceLost:
+    error: str
+
+
+@dataclass(frozen=True)
+class Abort:
+    reason: str
+
+
+# ---------------------------------------------------------------- actions
+
+
+@dataclass(frozen=True)
+class PublishStart:
+    session: str
+    cameras: tuple[str, ...]
+    steps: int
+
+
+@dataclass(frozen=True)
+class Show:
+    session: str
+    step: int
+    pattern: str
+    polarization: str
+    attempt: int
+
+
+@dataclass(frozen=True)
+class PublishState:
+    session: str
+    step: int
+    steps_total: int
+    pattern: str
+    polarization: str
+    attempt: int
+    latched_ns: int
+
+
+@dataclass(frozen=True)
+class LightsOff:
+    why: str
+
+
+@dataclass(frozen=True)
+class PublishEnd:
+    session: str
+    status: str  # "complete" | "aborted"
+    reason: str
+    steps_total: int
+    steps_done: int
+    frames_expected: int
+    frames_received: int
+    retries: int
+
+
+@dataclass(frozen=True)
+class Refuse:
+    """The request cannot be taken (the command fails with this text)."""
+
+    text: str
+
+
+# ---------------------------------------------------------------- the machine
+
+
+@dataclass
+class Timing:
+    settle_s: float = 0.0
+    frame_timeout_s: float = 20.0
+    ready_timeout_s: float = 120.0
+
+
+@dataclass
+class _Session:
+    id: str
+    steps: tuple[tuple[str, str], ...]
+    cameras: tuple[str, ...]
+    step: int = 0
+    attempt: int = 0
+    ready: set = field(default_factory=set)
+    delivered: set = field(default_factory=set)
+    frames_received: int = 0
+    retries: int = 0
+    latched_ns: int = 0
+
+    @property
+    def current(self) -> tuple[str, str]:
+        return self.steps[self.step]
+
+
+class Sequencer:
+    """See the module docstring. ``state`` is one of idle, preparing, showing, settling, exposing."""
+
+    def __init__(self, timing: Timing):
+        self.timing = timing
+        self.state = "idle"
+        self.session: _Session | None = None
+        self.results: dict[str, dict] = {}  # recent sessions' outcomes, oldest first
+        self.sessions_run = 0
+        self._due: float | None = None
+
+    # ------------------------------------------------------------ queries
+
+    def deadline(self) -> float | None:
+        return self._due
+
+    def result(self, session: str) -> dict | None:
+        """The outcome of a recent session, ``{"status": "running", ...}`` while it runs, None if unknown."""
+        s = self.session
+        if s is not None and s.id == session:
+            return {"status": "running", "step": s.step}
+        return self.results.get(session)
+
+    # ------------------------------------------------------------ events
+
+    def handle(self, event, now: float) -> list:
+        handler = getattr(self, f"_on_{type(event).__name__}", None)
+        if handler is None:
+            raise TypeError(f"the sequencer takes no {type(event).__name__} event")
+        return handler(event, now)
+
+    def _on_Start(self, ev: Start, now: float) -> list:
+        if self.session is not None:
+            return [Refuse(f"session {self.session.id} is still running")]
+        if not ev.steps:
+            return [Refuse("a session needs at least one step")]
+        s = self.session = _Session(ev.session, tuple(ev.steps), tuple(ev.cameras))
+        out = [PublishStart(s.id, s.cameras, len(s.steps)),
+               Log("info", "lights.session_start", f"session {s.id}: {len(s.steps)} steps", {"session": s.id})]
+        if self.timing.ready_timeout_s and s.cameras:  # dark until every camera answered the SessionStart
+            self.state = "preparing"
+            self._due = now + self.timing.ready_timeout_s
+            return out
+        return out + self._show()
+
+    def _on_Ready(self, ev: Ready, now: float) -> list:
+        s = self.session
+        if s is None or ev.session != s.id:
+            return []  # a late answer of an earlier session
+        if ev.camera not in s.cameras:
+            return [self._unexpected(ev.camera)]
+        if self.state != "preparing":
+            return []  # a late answer (ready_timeout_s 0, or after the lights came on)
+        if not ev.ok:
+            return self._abort(f"camera {ev.camera} cannot take the session: {ev.detail}")
+        s.ready.add(ev.camera)
+        if s.ready >= set(s.cameras):
+            return self._show()
+        return []
+
+    def _on_Delivered(self, ev: Delivered, now: float) -> list:
+        s = self.session
+        if s is None or ev.session != s.id:
+            return []  # a late receipt of an earlier session
+        if ev.camera not in s.cameras:
+            return [self._unexpected(ev.camera)]
+        if ev.step != s.step or self.state not in ("settling", "exposing"):
+            return []  # a late receipt of an earlier step
+        if not ev.ok:
+            return [Log("warning", "lights.camera_error", f"{ev.camera} failed step {s.step}: {ev.detail}",
+                        {"camera": ev.camera, "step": s.step})] + self._retry_or_abort(
+                f"camera {ev.camera} reported: {ev.detail}")
+        if ev.camera not in s.delivered:
+            s.delivered.add(ev.camera)
+            s.frames_received += 1
+        if s.delivered >= set(s.cameras):
+            return self._advance()
+        return []
+
+    def _on_Shown(self, ev: Shown, now: float) -> list:
+        if self.state != "showing":
+            return []
+        s = self.session
+        s.delivered = set()
+        s.latched_ns = ev.latched_ns
+        self.state = "settling"
+        self._due = now + self.timing.settle_s
+        return []
+
+    def _on_ShowFailed(self, ev: ShowFailed, now: float) -> list:
+        if self.state != "showing":
+            return []
+        pol, pattern = self.session.current
+        return self._abort(f"light device failed at step {self.session.step} ({pattern}, {pol}): {ev.error}")
+
+    def _on_DeviceLost(self, ev: DeviceLost, now: float) -> list:
+        if self.session is None:
+            return []
+        return self._abort(f"light device lost: {ev.error}")
+
+    def _on_Abort(self, ev: Abort, now: float) -> list:
+        if self.session is None:
+            return [Refuse("no session is running")]
+        return self._abort(ev.reason)
+
+    def _on_Tick(self, ev: Tick, now: float) -> list:
+        if self._due is None or now < self._due:
+            return []
+        s = self.session
+        if self.state == "preparing":
+            missing = sorted(set(s.cameras) - s.ready)
+            return self._abort(f"camera {', '.join(missing)} not ready for the session within "
+                               f"{self.timing.ready_timeout_s} s (is its node running?)")
+        if self.state == "settling":
+            pol, pattern = s.current
+            self.state = "exposing"
+            self._due = now + self.timing.frame_timeout_s
+            return [PublishState(s.id, s.step, len(s.steps), pattern, pol, s.attempt, s.latched_ns)]
+        if self.state == "exposing":
+            missing = sorted(set(s.cameras) - s.delivered)
+            return self._retry_or_abort(f"no frame from {', '.join(missing)} within "
+                                        f"{self.timing.frame_timeout_s} s")
+        self._due = None
+        return []
+
+    # ------------------------------------------------------------ transitions
+
+    def _unexpected(self, camera: str) -> Log:
+        return Log("warning", "lights.unexpected_camera", f"notice from {camera}, not in {list(self.session.cameras)}",
+                   {"camera": camera})
+
+    def _show(self) -> list:
+        s = self.session
+        pol, pattern = s.current
+        self.state = "showing"
+        self._due = None
+        return [Show(s.id, s.step, pattern, pol, s.attempt)]
+
+    def _advance(self) -> list:
+        s = self.session
+        s.step += 1
+        s.attempt = 0
+        if s.step >= len(s.steps):
+            return [LightsOff("session complete"),
+                    Log("info", "lights.session_end", f"session {s.id} complete: {s.frames_received} frames, "
+                        f"{s.retries} retries", {"session": s.id})] + self._end("complete", "")
+        return self._show()
+
+    def _retry_or_abort(self, why: str) -> list:
+        s = self.session
+        pol, pattern = s.current
+        if s.attempt == 0:
+            s.attempt = 1
+            s.retries += 1
+            return [Log("warning", "lights.retry", f"step {s.step} ({pattern}, {pol}): {why}; retrying once",
+                        {"session": s.id, "step": s.step})] + self._show()
+        return self._abort(f"step {s.step} ({pattern}, {pol}) failed twice: {why}")
+
+    def _abort(self, reason: str) -> list:
+        return [LightsOff("session aborted"),
+                Log("error", "lights.session_aborted", reason, {"session": self.session.id})] + \
+            self._end("aborted", reason)
+
+    def _end(self, status: str, reason: str) -> list:
+        s = self.session
+        self.session = None
+        self.state = "idle"
+        self._due = None
+        self.sessions_run += 1
+        end = PublishEnd(s.id, status, reason, len(s.steps), s.step, len(s.steps) * len(s.cameras),
+                         s.frames_received, s.retries)
+        self.results[s.id] = {"status": status, "reason": reason, "frames_received": end.frames_received,
+                              "frames_expected": end.frames_expected, "retries": s.retries,
+                              "cameras": list(s.cameras)}
+        while len(self.results) > MAX_RESULTS:
+            self.results.pop(next(iter(self.results)))
+        return [end]
