@@ -50,7 +50,14 @@ class SessionStart(Message):
 @register
 @dataclass
 class SessionEnd(Message):
-    """Published by the light controller when a session completes or aborts."""
+    """Published by the light controller when a session completes or aborts.
+
+    A session's steps are every pattern of ``SessionStart.patterns`` under
+    ``polarizations[0]``, then under ``polarizations[1]`` (:func:`session_steps`);
+    ``steps_done`` says that the first ``steps_done`` of them were delivered by
+    every camera, so a node downstream knows which frames are still to come
+    (:func:`delivered_frames`) and which never will.
+    """
 
     SCHEMA = "SessionEnd"
     VERSION = 1
@@ -220,6 +227,17 @@ class Stats(Message):
     period_s: float
     topics: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def session_steps(start: SessionStart) -> list[tuple[str, str]]:
+    """The (polarization, pattern) of every step of a session, in capture order."""
+    return [(pol, pat) for pol in start.polarizations for pat in start.patterns]
+
+
+def delivered_frames(start: SessionStart, end: SessionEnd) -> set[tuple[str, str, str]]:
+    """(camera, pattern, polarization) of every frame a SessionEnd says was delivered."""
+    done = session_steps(start)[:max(0, end.steps_done)]
+    return {(cam, pat, pol) for cam in start.cameras for pol, pat in done}
 
 
 MESSAGE_TYPES = {cls.SCHEMA: cls for cls in

@@ -27,6 +27,8 @@ from typing import Any, Iterable, Sequence
 import msgpack
 import numpy as np
 
+from .names import session_id_problem
+
 #: Array dtypes allowed on the wire (numpy ``dtype.str`` spelling).
 WIRE_DTYPES = frozenset(
     ["|u1", "|i1", "|b1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8"]
@@ -308,6 +310,8 @@ def encode(topic: str, msg: Message, *, seq: int, source: str, pub_id: int,
                 descs.append({"field": f.name, "key": str(key), "dtype": arr.dtype.str,
                               "shape": list(arr.shape)})
                 arrays.append(arr)
+    if msg.session and (problem := session_id_problem(msg.session)):
+        raise EncodeError(f"session: {problem}")
     header = {
         "schema": cls.SCHEMA,
         "version": cls.VERSION,
@@ -414,8 +418,10 @@ def decode_header(raw) -> dict:
                     ("publish_ns", int), ("source", str), ("pub_id", int), ("session", str),
                     ("body", dict), ("buffers", list)):
         check_value(header[key], tp, key)
-    if header["seq"] < 0:
-        raise DecodeError("seq", f"must be >= 0, got {header['seq']}")
+    if not 0 <= header["seq"] < 1 << 63:
+        raise DecodeError("seq", f"must be in [0, 2**63), got {header['seq']}")
+    if header["session"] and (problem := session_id_problem(header["session"])):
+        raise DecodeError("session", problem)
     return header
 
 

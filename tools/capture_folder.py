@@ -33,6 +33,7 @@ Every problem is reported with the manifest's path and the frame or field.
 from __future__ import annotations
 
 import json
+import stat
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,17 +75,33 @@ def _manifest_path(folder: Path) -> Path:
     raise ManifestError(f"{folder}: no manifest.yaml or manifest.json")
 
 
+IMAGE_DTYPES = (np.uint8, np.uint16, np.float32)
+
+
 def read_image(path: Path) -> np.ndarray:
-    """A linear image as stored (uint8/uint16/float32), RGB channel order."""
+    """A linear image as stored (uint8/uint16/float32), RGB channel order; ManifestError if it is not one."""
     import cv2
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise ManifestError(f"{path}: cannot read image: {exc.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ManifestError(f"{path}: not a regular file (a FIFO, device or folder cannot be a photograph)")
     if path.suffix.lower() == ".exr":
         from nodes.roughness.mapfiles import read_exr
-        return read_exr(path)
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ManifestError(f"{path}: cannot read image")
-    if img.ndim == 3:
-        img = img[..., 2::-1] if img.shape[2] >= 3 else img[..., 0]  # BGR(A) -> RGB
+        try:
+            img = read_exr(path)
+        except Exception as exc:  # noqa: BLE001 - OpenEXR raises several types for damaged files
+            raise ManifestError(f"{path}: not a readable EXR image ({type(exc).__name__}: {exc})") from None
+    else:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise ManifestError(f"{path}: cannot read image (not a PNG, TIFF or EXR file, or damaged)")
+        if img.ndim == 3:
+            img = img[..., 2::-1] if img.shape[2] >= 3 else img[..., 0]  # BGR(A) -> RGB
+    if img.dtype not in IMAGE_DTYPES or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        raise ManifestError(f"{path}: a {img.dtype} image of shape {img.shape}; photographs must be 8-bit, 16-bit "
+                            f"or float32, grey or RGB")
     return np.ascontiguousarray(img)
 
 
@@ -100,148 +117,210 @@ def looks_gamma_encoded(img: np.ndarray) -> bool:
     return v.size > 0 and float(np.median(v)) > 128
 
 
+MANIFEST_KEYS = ("format", "session", "camera", "layout", "layout_hash", "pattern_set", "patterns", "bit_depth",
+                 "calibration", "camera_model", "defaults", "scene", "frames")
+FRAME_KEYS = ("file", "pattern", "polarization", *FRAME_FIELDS)
+
+
+def _exposure_fields(d, inherited: dict) -> dict:
+    """exposure_s, gain, black_level, white_level of a frame (or of the defaults), checked."""
+    out = dict(inherited)
+    for key, kw in (("exposure_s", {"above": 0.0}), ("gain", {"above": 0.0}), ("black_level", {"minimum": 0.0}),
+                    ("white_level", {"above": 0.0})):
+        v = d.take(key, float, default=None, **kw)
+        if v is not None:
+            out[key] = v
+    return out
+
+
+def _pose(d, key: str) -> np.ndarray:
+    from messages.document import line_of
+    pose = np.asarray(d.take(key, list, length=16, minimum=-1e6, maximum=1e6), float).reshape(4, 4)
+    R = pose[:3, :3]
+    if not np.allclose(pose[3], [0, 0, 0, 1]) or not np.allclose(R.T @ R, np.eye(3), atol=1e-4) \
+            or np.linalg.det(R) <= 0:
+        raise ManifestError(f"{d.where}:{line_of(d.raw(key))}: {d.path}.{key}: not a rigid world-from-camera "
+                            f"transform (rotation part orthonormal with det +1, last row 0 0 0 1)")
+    return pose
+
+
+def _intrinsics(d, key: str) -> np.ndarray:
+    from messages.document import line_of
+    vals = d.take(key, list, length=(4, 9), minimum=-1e7, maximum=1e7)
+    K = np.array([[vals[0], 0, vals[2]], [0, vals[1], vals[3]], [0, 0, 1]], float) if len(vals) == 4 else \
+        np.asarray(vals, float).reshape(3, 3)
+    if not (K[0, 0] > 0 and K[1, 1] > 0) or K[1, 0] or K[2, 0] or K[2, 1] or K[2, 2] != 1:
+        raise ManifestError(f"{d.where}:{line_of(d.raw(key))}: {d.path}.{key}: fx and fy must be > 0 and K upper "
+                            f"triangular with K[2][2] = 1, got {K.tolist()}")
+    return K
+
+
 def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
-    """Read and check a capture folder (see module docstring)."""
-    import yaml
+    """Read and check a capture folder (see module docstring); every problem is a ManifestError naming it."""
+    from messages.document import DocumentError, load as load_doc
     from messages.layouts import LayoutError, layout_from_spec
-    from messages.patterns import PatternError, pattern_set
+    from messages.names import UnsafeName, check_session_id, inside, path_component
+    from messages.patterns import CATALOG, PatternError, pattern_set
 
     folder = Path(folder)
     mpath = _manifest_path(folder)
     where = str(mpath)
     try:
-        doc = json.loads(mpath.read_text()) if mpath.suffix == ".json" else yaml.safe_load(mpath.read_text())
-    except (ValueError, yaml.YAMLError) as exc:
-        raise ManifestError(f"{where}: not valid {mpath.suffix[1:].upper()}: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ManifestError(f"{where}: expected a mapping at the top")
-    if doc.get("format", FORMAT) != FORMAT:
-        raise ManifestError(f"{where}: format {doc.get('format')!r} is not {FORMAT!r}")
-
-    def need(key, types, where_=where, d=doc):
-        if key not in d:
-            raise ManifestError(f"{where_}: missing field {key!r}")
-        v = d[key]
-        if not isinstance(v, types) or (isinstance(v, bool) and types is not bool):
-            raise ManifestError(f"{where_}: field {key!r} has the wrong type ({type(v).__name__})")
-        return v
-
-    spec = need("layout", str)
-    lpath = folder / spec
-    try:
-        layout = layout_from_spec(str(lpath) if lpath.exists() else spec)
-    except LayoutError as exc:
-        raise ManifestError(f"{where}: layout {spec!r}: {exc}") from None
-    if "layout_hash" in doc and doc["layout_hash"] != layout.hash:
-        raise ManifestError(f"{where}: layout {spec!r} has hash {layout.hash}, the manifest says "
-                            f"{doc['layout_hash']}: not the layout these photographs were taken with")
-    try:
-        patterns = tuple(doc["patterns"]) if "patterns" in doc else pattern_set(need("pattern_set", str))
-    except PatternError as exc:
-        raise ManifestError(f"{where}: {exc}") from None
-    from messages.patterns import CATALOG
-    for p in patterns:
-        if p not in CATALOG:
-            raise ManifestError(f"{where}: unknown pattern id {p!r} (known: {', '.join(CATALOG)})")
-    bit_depth = need("bit_depth", int)
-    if bit_depth not in (8, 16):
-        raise ManifestError(f"{where}: bit_depth must be 8 or 16, got {bit_depth}")
-    cam = need("camera_model", dict)
-    intr = need("intrinsics", list, f"{where}: camera_model", cam)
-    if len(intr) == 4:
-        fx, fy, cx, cy = intr
-        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], float)
-    elif len(intr) == 9:
-        K = np.asarray(intr, float).reshape(3, 3)
-    else:
-        raise ManifestError(f"{where}: camera_model.intrinsics needs 4 ([fx, fy, cx, cy]) or 9 values")
-    pose_v = need("pose", list, f"{where}: camera_model", cam)
-    if len(pose_v) != 16:
-        raise ManifestError(f"{where}: camera_model.pose needs 16 values (4x4 row-major), got {len(pose_v)}")
-    pose = np.asarray(pose_v, float).reshape(4, 4)
-    radiance_scale = float(cam.get("radiance_scale", 0.0) or 0.0)
-    noise = dict(cam.get("noise", {}) or {})
-    defaults = doc.get("defaults", {}) or {}
-    frames_doc = need("frames", list)
-    session = str(doc.get("session", folder.name))
-    camera = str(doc.get("camera", "cam0"))
-    out = CaptureFolder(folder, session, camera, layout, patterns, bit_depth, K, pose,
-                        dict(doc.get("calibration", {}) or {}), [], [], dict(doc.get("scene", {}) or {}))
-    seen = set()
-    shape = None
-    for i, fd in enumerate(frames_doc):
-        fwhere = f"{where}: frames[{i}]"
-        if not isinstance(fd, dict):
-            raise ManifestError(f"{fwhere}: expected a mapping")
-        fname = need("file", str, fwhere, fd)
-        pattern = need("pattern", str, fwhere, fd)
-        pol = need("polarization", str, fwhere, fd)
-        if pattern not in CATALOG:
-            raise ManifestError(f"{fwhere} ({fname}): unknown pattern id {pattern!r} (known: {', '.join(CATALOG)})")
-        if pattern not in patterns:
-            raise ManifestError(f"{fwhere} ({fname}): pattern {pattern!r} is not in the pattern set "
-                                f"{list(patterns)}")
-        if pol not in ("cross", "parallel"):
-            raise ManifestError(f"{fwhere} ({fname}): polarization must be cross or parallel, got {pol!r}")
-        if (pattern, pol) in seen:
-            raise ManifestError(f"{fwhere} ({fname}): a second {pol} photograph of pattern {pattern!r}")
-        seen.add((pattern, pol))
-        values = {}
-        for key in FRAME_FIELDS:
-            v = fd.get(key, defaults.get(key))
-            if v is None and key == "gain":
-                v = 1.0
-            if v is None and key == "black_level":
-                v = 0.0
-            if v is None and key != "white_level":
-                raise ManifestError(f"{fwhere} ({fname}): missing {key!r} (give it in the frame or in defaults)")
-            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                raise ManifestError(f"{fwhere} ({fname}): {key} must be a number, got {v!r}")
-            values[key] = v
-        ipath = folder / fname
-        if not ipath.exists():
-            raise ManifestError(f"{fwhere}: image file {fname!r} does not exist in {folder}")
-        img = read_image(ipath)
-        if shape is None:
-            shape = img.shape
-        elif img.shape != shape:
-            raise ManifestError(f"{fwhere} ({fname}): image is {img.shape}, the first one is {shape}")
-        if values["white_level"] is None:
-            values["white_level"] = float(np.iinfo(img.dtype).max) if img.dtype.kind == "u" else float("inf")
-        if img.dtype == np.uint8:
-            msg = f"{fname}: 8-bit image; ratios of gradient photographs need linear, high bit depth data"
-            if looks_gamma_encoded(img):
-                msg += " (and it looks gamma-encoded: linearise it first)"
-            out.warnings.append(msg)
-        sat = int(np.sum(np.any(img >= values["white_level"], axis=-1) if img.ndim == 3 else img >= values["white_level"]))
-        if sat:
-            out.saturated_pixels[fname] = sat
-        out.frames.append(Frame(camera=camera, pattern=pattern, polarization=pol, step=i,
-                                exposure_s=float(values["exposure_s"]), gain=float(values["gain"]),
-                                black_level=float(values["black_level"]), white_level=float(values["white_level"]),
-                                bit_depth=16 if img.dtype == np.uint16 else 8 if img.dtype == np.uint8 else 32,
-                                intrinsics=K.ravel().tolist(), pose=pose.ravel().tolist(), noise=noise,
-                                radiance_scale=radiance_scale, backend="folder", image=img, session=session))
-        out.files.append(fname)
-        if progress:
-            progress(i + 1, len(frames_doc))
+        if mpath.stat().st_size > 16 << 20:
+            raise ManifestError(f"{where}: a manifest of {mpath.stat().st_size >> 20} MB is not one")
+        doc = load_doc(mpath.read_text(), where).expect(*MANIFEST_KEYS)
+        fmt = doc.take("format", str, default=FORMAT)
+        if fmt != FORMAT:
+            raise ManifestError(f"{where}:{doc.line('format')}: format {fmt!r} is not {FORMAT!r}")
+        session = doc.take("session", str, default=folder.resolve().name)
+        try:
+            check_session_id(session)
+        except UnsafeName as exc:
+            hint = "" if "session" in doc else " (the folder's name is the default: set `session:`)"
+            raise ManifestError(f"{where}:{doc.line('session')}: session: {exc}{hint}") from None
+        camera = doc.take("camera", str, default="cam0")
+        try:
+            path_component(camera, "camera")
+        except UnsafeName as exc:
+            raise ManifestError(f"{where}:{doc.line('camera')}: camera: {exc}") from None
+        spec = doc.take("layout", str)
+        lpath = folder / spec
+        try:
+            layout = layout_from_spec(str(inside(folder, spec)) if lpath.exists() else spec)
+        except (LayoutError, UnsafeName, ValueError) as exc:
+            raise ManifestError(f"{where}:{doc.line('layout')}: layout {spec!r}: {exc}") from None
+        layout_hash = doc.take("layout_hash", str, default=None)
+        if layout_hash is not None and layout_hash != layout.hash:
+            raise ManifestError(f"{where}:{doc.line('layout_hash')}: layout {spec!r} has hash {layout.hash}, the "
+                                f"manifest says {layout_hash}: not the layout these photographs were taken with")
+        if ("patterns" in doc) == ("pattern_set" in doc):
+            raise ManifestError(f"{where}: give either `pattern_set:` or `patterns:` (one of them)")
+        try:
+            if "patterns" in doc:
+                patterns = tuple(doc.take("patterns", list))
+                bad = [p for p in patterns if not isinstance(p, str) or p not in CATALOG]
+                if bad:
+                    raise ManifestError(f"{where}:{doc.line('patterns')}: unknown pattern id {bad[0]!r} (known: "
+                                        f"{', '.join(CATALOG)})")
+                if len(set(patterns)) != len(patterns):
+                    raise ManifestError(f"{where}:{doc.line('patterns')}: a pattern is listed twice")
+            else:
+                patterns = pattern_set(doc.take("pattern_set", str))
+        except PatternError as exc:
+            raise ManifestError(f"{where}:{doc.line('pattern_set')}: {exc}") from None
+        bit_depth = doc.take("bit_depth", int, choices=(8, 16))
+        cal_doc = doc.sub("calibration", default_empty=True)
+        calibration = {k: cal_doc.take(k, float, default=0.0, minimum=0.0, maximum=0.5)
+                       for k in ("specular_leak", "diffuse_leak")}
+        cal_doc.finish()
+        cam = doc.sub("camera_model")
+        if cam is None:
+            raise ManifestError(f"{where}: missing field 'camera_model'")
+        K = _intrinsics(cam, "intrinsics")
+        pose = _pose(cam, "pose")
+        radiance_scale = cam.take("radiance_scale", float, default=0.0, minimum=0.0)
+        noise_doc = cam.sub("noise", default_empty=True)
+        noise = {}
+        for key, kw in (("e_per_dn", {"above": 0.0}), ("read_noise_dn", {"minimum": 0.0})):
+            v = noise_doc.take(key, float, default=None, **kw)
+            if v is not None:
+                noise[key] = v
+        noise_doc.finish()
+        size = (cam.take("width", int, default=None, minimum=1), cam.take("height", int, default=None, minimum=1))
+        cam.finish()
+        defaults_doc = doc.sub("defaults", default_empty=True)
+        defaults = _exposure_fields(defaults_doc, {"gain": 1.0, "black_level": 0.0})
+        defaults_doc.finish()
+        scene_doc = doc.sub("scene")
+        from messages.document import to_python
+        scene = to_python(scene_doc.node) if scene_doc is not None else {}
+        frame_docs = [doc.doc_at("frames", i, n) for i, n in doc.items_list("frames")]
+        doc.finish()
+        out = CaptureFolder(folder, session, camera, layout, patterns, bit_depth, K, pose, calibration, [], [], scene)
+        seen = set()
+        first = None
+        for i, fd in enumerate(frame_docs):
+            fd.expect(*FRAME_KEYS)
+            fname = fd.take("file", str)
+            pattern = fd.take("pattern", str)
+            pol = fd.take("polarization", str, choices=("cross", "parallel"))
+            values = _exposure_fields(fd, defaults)
+            fd.finish()
+            fwhere = f"{where}:{fd.line('file')}: frames[{i}] ({fname})"
+            if pattern not in CATALOG:
+                raise ManifestError(f"{fwhere}: unknown pattern id {pattern!r} (known: {', '.join(CATALOG)})")
+            if pattern not in patterns:
+                raise ManifestError(f"{fwhere}: pattern {pattern!r} is not in the pattern set {list(patterns)}")
+            if (pattern, pol) in seen:
+                raise ManifestError(f"{fwhere}: a second {pol} photograph of pattern {pattern!r}")
+            seen.add((pattern, pol))
+            if "exposure_s" not in values:
+                raise ManifestError(f"{fwhere}: missing 'exposure_s' (give it in the frame or in defaults)")
+            try:
+                ipath = inside(folder, fname)
+            except UnsafeName as exc:
+                raise ManifestError(f"{fwhere}: {exc}: frame files live in the capture folder") from None
+            if not ipath.exists():
+                raise ManifestError(f"{where}:{fd.line('file')}: frames[{i}]: image file {fname!r} does not exist in "
+                                    f"{folder}")
+            img = read_image(ipath)
+            if first is None:
+                first = (img.shape, img.dtype, fname)
+            elif img.shape != first[0]:
+                raise ManifestError(f"{fwhere}: image is {img.shape}, the first one is {first[0]} ({first[2]})")
+            elif img.dtype != first[1]:
+                raise ManifestError(f"{fwhere}: a {img.dtype} image, {first[2]} is {first[1]}: every photograph "
+                                    f"of a session must have the same bit depth")
+            if "white_level" not in values:
+                values["white_level"] = float(np.iinfo(img.dtype).max) if img.dtype.kind == "u" else float("inf")
+            if values["black_level"] >= values["white_level"]:
+                raise ManifestError(f"{fwhere}: black_level {values['black_level']:g} is not below white_level "
+                                    f"{values['white_level']:g}")
+            if img.dtype.kind == "u" and values["white_level"] > np.iinfo(img.dtype).max:
+                raise ManifestError(f"{fwhere}: white_level {values['white_level']:g} is above what a {img.dtype} "
+                                    f"image can hold ({np.iinfo(img.dtype).max})")
+            if img.dtype == np.uint8:
+                msg = f"{fname}: 8-bit image; ratios of gradient photographs need linear, high bit depth data"
+                if looks_gamma_encoded(img):
+                    msg += " (and it looks gamma-encoded: linearise it first)"
+                out.warnings.append(msg)
+            if img.dtype.kind == "f" and not np.isfinite(img).all():
+                raise ManifestError(f"{fwhere}: the image holds NaN or infinite values")
+            sat = int(np.sum(np.any(img >= values["white_level"], axis=-1) if img.ndim == 3 else
+                             img >= values["white_level"]))
+            if sat:
+                out.saturated_pixels[fname] = sat
+            out.frames.append(Frame(camera=camera, pattern=pattern, polarization=pol, step=i,
+                                    exposure_s=values["exposure_s"], gain=values["gain"],
+                                    black_level=values["black_level"], white_level=values["white_level"],
+                                    bit_depth=16 if img.dtype == np.uint16 else 8 if img.dtype == np.uint8 else 32,
+                                    intrinsics=K.ravel().tolist(), pose=pose.ravel().tolist(), noise=noise,
+                                    radiance_scale=radiance_scale, backend="folder", image=img, session=session))
+            out.files.append(fname)
+            if progress:
+                progress(i + 1, len(frame_docs))
+    except DocumentError as exc:
+        raise ManifestError(str(exc)) from None
     missing = [f"{p}/{pol}" for p in patterns for pol in ("cross", "parallel") if (p, pol) not in seen]
     if "full/cross" in missing or "full/parallel" in missing:
         raise ManifestError(f"{where}: the 'full' pattern is needed in both polarizations; missing "
                             f"{', '.join(missing)}")
     if missing:
         out.warnings.append(f"missing photographs: {', '.join(missing)} (the maps that need them are omitted)")
-    if shape is not None and "width" in cam and (shape[1], shape[0]) != (cam["width"], cam.get("height")):
-        raise ManifestError(f"{where}: camera_model says {cam['width']}x{cam.get('height')}, images are "
-                            f"{shape[1]}x{shape[0]}")
+    if first is not None and size != (None, None) and (first[0][1], first[0][0]) != size:
+        raise ManifestError(f"{where}: camera_model says {size[0]}x{size[1]}, images are "
+                            f"{first[0][1]}x{first[0][0]}")
     for w in out.warnings:
         warnings.warn(w, stacklevel=2)
     return out
 
 
 def export_session(recording, session: str, out: Path, *, camera: str | None = None, fmt: str = "png",
-                   progress=None) -> list[Path]:
-    """Write a recorded session's frames as capture folders (one per camera); returns the folders."""
+                   progress=None, skip_damaged: bool = False) -> list[Path]:
+    """Write a recorded session's frames as capture folders (one per camera); returns the folders.
+
+    A damaged recording is refused (ValueError naming the damage) unless ``skip_damaged``: then what it
+    still holds is written, and the folders' manifests say which photographs are missing."""
     from messages.wire import decode
     from messages.recording import open_recording
 
@@ -249,8 +328,21 @@ def export_session(recording, session: str, out: Path, *, camera: str | None = N
     start = None
     frames: dict[str, dict[tuple[str, str], object]] = {}
     msgs = [m for m in rec.messages() if m.schema in ("SessionStart", "Frame")]
+    if rec.damage and not skip_damaged:
+        raise ValueError(f"the recording is damaged ({len(rec.damage)} part(s): {rec.damage[0]}{' ...' if len(rec.damage) > 1 else ''}); "
+                         f"`--skip-damaged` exports what it still holds")
+    from messages.recording import RecordingError
+    from messages.wire import DecodeError
+    unreadable = 0
     for i, m in enumerate(msgs):
-        msg, _ = decode([m.topic.encode(), *m.payload()])
+        try:
+            msg, _ = decode([m.topic.encode(), *m.payload()])
+        except (RecordingError, DecodeError) as exc:
+            unreadable += 1
+            if not skip_damaged:
+                raise ValueError(f"recorded message {m.sequence} on {m.topic} does not decode ({exc}); "
+                                 f"`--skip-damaged` exports the rest") from None
+            continue
         if msg.session != session:
             continue
         if m.schema == "SessionStart":
@@ -265,9 +357,11 @@ def export_session(recording, session: str, out: Path, *, camera: str | None = N
                          f"{', '.join(k.split(':', 1)[1] for k in known) or 'none'})")
     if not frames:
         raise ValueError(f"session {session!r} has no frames" + (f" from camera {camera!r}" if camera else ""))
+    from messages.names import check_session_id, inside, path_component
+    check_session_id(session)
     written = []
     for cam, shots in sorted(frames.items()):
-        folder = out if len(frames) == 1 else out / cam.replace("/", "_")
+        folder = out if len(frames) == 1 else inside(out, path_component(cam, "camera name"))
         any_f = next(iter(shots.values()))
         write_folder(folder, [(p, pol, f.image, {"exposure_s": f.exposure_s, "gain": f.gain,
                                                 "black_level": f.black_level, "white_level": f.white_level})

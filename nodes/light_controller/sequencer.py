@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from messages.names import session_id_problem
 from nodes.runtime.machine import Log, Tick
 
 MAX_RESULTS = 32
@@ -198,6 +199,10 @@ class Sequencer:
     def _on_Start(self, ev: Start, now: float) -> list:
         if self.session is not None:
             return [Refuse(f"session {self.session.id} is still running")]
+        if problem := session_id_problem(ev.session):
+            return [Refuse(problem)]
+        if ev.session in self.results:
+            return [Refuse(f"session {ev.session} has run already: give a new id")]
         if not ev.steps:
             return [Refuse("a session needs at least one step")]
         s = self.session = _Session(ev.session, tuple(ev.steps), tuple(ev.cameras))

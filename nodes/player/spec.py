@@ -3,6 +3,23 @@ from fnmatch import fnmatchcase
 from nodes.runtime.spec import NodeSpec, Param, Pub
 
 
+def _selected(topic: str, params: dict) -> bool:
+    return any(fnmatchcase(topic, t) for t in params["topics"])
+
+
+def end_topic(channels: dict[str, str], params: dict) -> str | None:
+    """The port (= published topic) the player ends unended sessions on: the recording's SessionEnd topic,
+    or, if it has none, the sibling ``<prefix>/end`` of its SessionStart topic (None without either)."""
+    ends = sorted(t for t, s in channels.items() if s == "SessionEnd" and _selected(t, params))
+    if ends:
+        return params["remap"].get(ends[0], ends[0])
+    starts = sorted(t for t, s in channels.items() if s == "SessionStart" and _selected(t, params))
+    if not starts:
+        return None
+    start = params["remap"].get(starts[0], starts[0])
+    return start.rpartition("/")[0] + "/end" if "/" in start else "end"
+
+
 def recorded_publications(params: dict) -> dict:
     """The topics the player will publish, read from the recording (port = published topic)."""
     from messages.recording import RecordingError, open_recording
@@ -14,10 +31,13 @@ def recorded_publications(params: dict) -> dict:
         raise ValueError(str(exc)) from None
     out = {}
     for topic, schema in sorted(rec.channels.items()):
-        if not any(fnmatchcase(topic, t) for t in params["topics"]):
+        if not _selected(topic, params):
             continue
         target = params["remap"].get(topic, topic)
         out[target] = Pub("/" + target, schema or "Log", f"recorded {topic}")
+    end = end_topic(rec.channels, params)
+    if end is not None and end not in out:
+        out[end] = Pub("/" + end, "SessionEnd", "ends of sessions the recording never ended")
     return out
 
 

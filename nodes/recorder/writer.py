@@ -38,7 +38,7 @@ import struct
 import time
 from pathlib import Path
 
-from messages.recording import ENCODING, PADDING_OPCODE, PROFILE, SCHEMA_KEY, VERSION_KEY, frame_parts
+from messages.recording import ENCODING, PADDING_OPCODE, PROFILE, SCHEMA_KEY, VERSION_KEY, crc32, frame_parts
 
 MAGIC = b"\x89MCAP0\r\n"
 ALIGN = 4096  # O_DIRECT alignment of file offsets, lengths and memory (the largest common block size)
@@ -313,19 +313,21 @@ class StreamingWriter:
             return
         self.flush_small()
         records = [head, *parts]
+        crc = 0
+        for p in records:  # readers check it: a flipped bit in a frame is found, not replayed
+            crc = crc32(p, crc)
         if self.compress_large and self.compression != "none":
             comp, data = self._compress(b"".join(records))
             records = [data]
         else:
             comp = ""
-        self._chunk(records, len(head) + size, log_time, log_time, {cid: [(log_time, 0)]}, comp, crc=0)
+        self._chunk(records, len(head) + size, log_time, log_time, {cid: [(log_time, 0)]}, comp, crc=crc)
 
     def flush_small(self) -> None:
         if not self._small:
             return
-        import zlib
         data = bytes(self._small)
-        crc = zlib.crc32(data)
+        crc = crc32(data)
         comp, payload = self._compress(data)
         self._chunk([payload], len(data), *self._small_times, self._small_index, comp, crc=crc)
         self._small = bytearray()

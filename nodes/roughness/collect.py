@@ -9,9 +9,13 @@ frames arrive), :class:`Compute` (make and write the maps of one camera),
 
 * A camera's maps are computed as soon as every pattern of the session is
   in; frames arriving before their SessionStart are held (``start_wait_s``).
-* ``end_grace_s`` after a SessionEnd the session closes: each camera still
-  collecting gets what its patterns allow (partial maps, ``missing`` named),
-  or an error if it has no ``full``.
+* A SessionEnd says which steps every camera delivered
+  (:func:`messages.types.delivered_frames`): once every pattern it implies
+  is in, the session closes :data:`SETTLE_S` after the last one; while some
+  are still on their way (a busy separator), it waits up to ``end_grace_s``
+  after the last pattern or end received. Closing gives each camera still
+  collecting what its patterns allow (partial maps, ``missing`` named), or
+  an error if it has no ``full``.
 * With ``exit_when_idle_s`` (replays) the node stops once every session it
   saw is closed and nothing has happened for that long.
 * Outcomes per session and camera are kept for the ``result`` command.
@@ -22,13 +26,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from messages.layouts import Layout, LayoutError
-from messages.types import SeparatedFrame, SessionEnd, SessionStart
+from messages.types import SeparatedFrame, SessionEnd, SessionStart, delivered_frames
 from nodes.runtime.machine import Log, Tick
 from nodes.runtime.sessions import EarlyMessages
 
 MAX_SESSIONS = 4  # sessions whose start (layout, patterns) is kept
 MAX_DONE = 64
 MAX_RESULTS = 32
+SETTLE_S = 1.0  # after the last expected pattern
 
 
 @dataclass(frozen=True)
@@ -78,8 +83,15 @@ class Stop:
 @dataclass
 class CollectConfig:
     start_wait_s: float = 10.0
-    end_grace_s: float = 5.0
+    end_grace_s: float = 30.0
     exit_when_idle_s: float = 0.0
+
+
+@dataclass
+class _Closing:
+    end: SessionEnd
+    expected: set  # (camera, pattern) whose both polarizations the end says were delivered
+    last: float  # when the end or the session's last pattern arrived
 
 
 @dataclass
@@ -89,7 +101,7 @@ class Collector:
     frames: dict[tuple[str, str], dict[str, SeparatedFrame]] = field(default_factory=dict)
     done: dict[tuple[str, str], None] = field(default_factory=dict)  # insertion-ordered: oldest first
     open_sessions: set[str] = field(default_factory=set)  # started, not yet closed
-    closing: dict[str, tuple[float, SessionEnd]] = field(default_factory=dict)  # session -> (when, its end)
+    closing: dict[str, _Closing] = field(default_factory=dict)  # sessions whose end arrived
     results: dict[str, dict] = field(default_factory=dict)  # session -> camera -> outcome
     computed: int = 0
     unknown: int = 0
@@ -99,8 +111,15 @@ class Collector:
     def __post_init__(self):
         self.early = EarlyMessages(self.config.start_wait_s)
 
+    def _close_at(self, session: str) -> float:
+        c = self.closing[session]
+        have = {(cam, pat) for (s, cam), pats in self.frames.items() if s == session for pat in pats}
+        done = {cam for (s, cam) in self.done if s == session}
+        waiting = {(cam, pat) for cam, pat in c.expected if cam not in done and (cam, pat) not in have}
+        return c.last + (self.config.end_grace_s if waiting else min(SETTLE_S, self.config.end_grace_s))
+
     def deadline(self) -> float | None:
-        times = [t for t, _ in self.closing.values()]
+        times = [self._close_at(s) for s in self.closing]
         for d in (self.early.deadline(), self.idle_due):
             if d is not None:
                 times.append(d)
@@ -113,8 +132,16 @@ class Collector:
             return self._frame(event.frame, now)
         if isinstance(event, SessionEnded):
             # Frames travel camera -> separator -> here while SessionEnd comes straight from the
-            # lights: give the last ones a moment before declaring them missing.
-            self.closing.setdefault(event.end.session, (now + self.config.end_grace_s, event.end))
+            # lights: the ones it says were delivered may still be on their way.
+            end = event.end
+            if end.session not in self.sessions:
+                return [self._unknown(m, why) for m, why in self.early.hold(end.session, end, now)]
+            if end.session not in self.closing:
+                start, _ = self.sessions[end.session]
+                pairs = delivered_frames(start, end)
+                expected = {(cam, pat) for cam, pat, _ in pairs
+                            if all((cam, pat, pol) in pairs for pol in start.polarizations)}
+                self.closing[end.session] = _Closing(end, expected, now)
             return []
         if isinstance(event, Computed):
             self._result(event.session, event.camera, event.outcome)
@@ -139,11 +166,14 @@ class Collector:
         out = [PrepareTable(start.session, layout, tuple(start.patterns), start.bit_depth)]
         while len(self.sessions) > MAX_SESSIONS:
             self.sessions.pop(next(iter(self.sessions)))
-        for f in self.early.release(start.session):
-            out += self._frame(f, now)
+        for m in self.early.release(start.session):
+            out += self.handle(SessionEnded(m), now) if isinstance(m, SessionEnd) else self._frame(m, now)
         return out
 
-    def _unknown(self, f: SeparatedFrame, why: str) -> Log:
+    def _unknown(self, f, why: str) -> Log:
+        if isinstance(f, SessionEnd):
+            return Log("debug", "roughness.unknown_end", f"SessionEnd of session {f.session!r}, which never started "
+                       f"here ({why})", {"session": f.session})
         self.unknown += 1
         return Log("error", "roughness.unknown_session", f"separated frame {f.camera}/{f.pattern} of session "
                    f"{f.session!r}, which never started here ({why})", {"session": f.session, "camera": f.camera})
@@ -153,6 +183,8 @@ class Collector:
             return [self._unknown(m, why) for m, why in self.early.hold(f.session, f, now)]
         start, _ = self.sessions[f.session]
         key = (f.session, f.camera)
+        if f.session in self.closing:
+            self.closing[f.session].last = now
         if key in self.done:
             return [Log("warning", "roughness.late_frame", f"{f.camera}/{f.pattern} arrived after the maps of "
                         f"session {f.session} were made; ignored", {"session": f.session, "camera": f.camera})]
@@ -176,10 +208,8 @@ class Collector:
 
     def _tick(self, now: float) -> list:
         out = [self._unknown(f, why) for f, why in self.early.expire(now)]
-        for session, (when, end) in list(self.closing.items()):
-            if when <= now:
-                del self.closing[session]
-                out += self._close(end, now)
+        for session in [s for s in self.closing if self._close_at(s) <= now]:
+            out += self._close(self.closing.pop(session).end, now)
         if self.idle_due is not None and now >= self.idle_due:
             self.idle_due = None
             idle = now - self.last_activity

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from messages.layouts import Layout
+from messages.names import check_session_id, inside, path_component
 from messages.patterns import compile_program
 from .estimate import Capture, MapsResult, estimate_maps
 from .lut import LUT_VERSION, get_lut
@@ -68,7 +69,7 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
                "pose": np.asarray(info.pose).ravel().tolist(), "saturated_pixels": int(sat.sum()) if sat is not None
                else 0, "estimate_s": round(time.monotonic() - t0, 3), "software": _version(), **info.extra}
     if out_root is not None:
-        folder = Path(out_root) / info.session / info.camera.replace("/", "_")
+        folder = inside(out_root, check_session_id(info.session), path_component(info.camera, "camera name"))
         sidecar = write_maps(folder, result.maps, sidecar)
         sidecar["folder"] = str(folder)
     return result, sidecar

@@ -12,7 +12,9 @@ SPEC = NodeSpec(
                                 maximum=1.0),
         "start_wait_s": Param("float", 10.0, "hold frames of a session whose SessionStart has not arrived yet (it "
                               "travels another way) this long, then report them", minimum=0.0),
-        "end_grace_s": Param("float", 5.0, "after SessionEnd, wait this long for frames still on their way",
+        "end_grace_s": Param("float", 30.0, "after SessionEnd, wait up to this long after the last pattern received "
+                             "for patterns the session delivered that are still on their way (all in: 1 s), then "
+                             "make the maps the others allow",
                              minimum=0.0),
         "exit_when_idle_s": Param("float", 0.0, "batch use (replays): stop once every session seen is done and "
                                   "none has started for this long (0: never)", minimum=0.0),

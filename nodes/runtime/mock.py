@@ -92,8 +92,9 @@ class MockContext(Context):
             t.fn()
         self._clock = end
 
-    def stop(self, reason: str = "") -> None:
+    def stop(self, reason: str = "", code: int = 0) -> None:
         self.stopped = reason or "stopped"
+        self.exit_code = code
 
     @property
     def stopping(self) -> bool:

@@ -125,7 +125,9 @@ class Context:
     def publish_raw(self, port: str, frames: list) -> None: raise NotImplementedError
     def call_later(self, delay_s: float, fn: Callable[[], None]) -> Timer: raise NotImplementedError
     def call_every(self, period_s: float, fn: Callable[[], None]) -> Timer: raise NotImplementedError
-    def stop(self, reason: str = "") -> None: raise NotImplementedError
+    def stop(self, reason: str = "", code: int = 0) -> None:
+        """Stop the node; ``code`` becomes the process's exit code (non-zero: it failed)."""
+        raise NotImplementedError
     def topic(self, port: str) -> str: raise NotImplementedError
     def subscribed_topics(self, port: str) -> list[str]: raise NotImplementedError
 
@@ -155,6 +157,7 @@ class NodeRunner(Context):
         self._stopping = False
         self._publish_grace_until = 0.0
         self._stop_reason = ""
+        self._exit_code = 0
         self._timers: list[tuple[float, int, Timer]] = []
         self._tick = itertools.count()
         self._in_log_publish = False
@@ -213,11 +216,12 @@ class NodeRunner(Context):
         heapq.heappush(self._timers, (t.due, next(self._tick), t))
         return t
 
-    def stop(self, reason: str = "") -> None:
+    def stop(self, reason: str = "", code: int = 0) -> None:
         if not self._stopping:
             self._stopping = True
             self._stop_reason = reason
             self._wake()
+        self._exit_code = self._exit_code or code
 
     @property
     def stopping(self) -> bool:
@@ -463,7 +467,7 @@ class NodeRunner(Context):
         if self.control is not None:
             self.control.close()
         self.zctx.term()
-        return 0
+        return self._exit_code
 
 
 def _hard_exit_after(seconds: float) -> None:

@@ -12,8 +12,13 @@ Events: :class:`SessionStarted` (a SessionStart: the session's calibration),
 * A pair is separated as soon as both polarizations are in; a second frame
   of the same (camera, pattern, polarization) replaces the first (a retried
   step) and is counted as a duplicate.
-* After a SessionEnd, frames still on their way get ``end_grace_s``; then
-  every frame left without its partner is reported as unpaired.
+* A SessionEnd says which frames the session delivered
+  (:func:`messages.types.delivered_frames`). Once all of them are in, the
+  session closes :data:`SETTLE_S` after the last one; while some are still
+  on their way (a busy or restarted node upstream), it waits up to
+  ``end_grace_s`` after the last frame or end it received. Closing reports
+  every frame left without its partner and every delivered frame that never
+  arrived; a frame of a closed session is reported as late.
 * At most ``max_pending`` unpaired frames per session are kept (the oldest
   go first, reported).
 """
@@ -22,12 +27,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart
+from messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart, delivered_frames
 from nodes.runtime.machine import Log, Tick
 from nodes.runtime.sessions import EarlyMessages
 from .separate import PairError, separate
 
 MAX_SESSIONS = 8  # sessions whose calibration is kept
+SETTLE_S = 1.0  # after the last expected frame: room for frames of a step some cameras delivered
 
 
 @dataclass(frozen=True)
@@ -54,8 +60,15 @@ class PublishSeparated:
 class PairingConfig:
     exposure_rtol: float = 1e-6
     max_pending: int = 64
-    end_grace_s: float = 5.0
+    end_grace_s: float = 30.0
     start_wait_s: float = 10.0
+
+
+@dataclass
+class _Closing:
+    end: SessionEnd
+    expected: set  # (camera, pattern, polarization) the end says were delivered
+    last: float  # when the end or the session's last frame arrived
 
 
 @dataclass
@@ -63,16 +76,25 @@ class Pairing:
     config: PairingConfig
     sessions: dict[str, SessionStart] = field(default_factory=dict)
     pending: dict[tuple, Frame] = field(default_factory=dict)  # (session, camera, pattern, polarization) -> frame
-    closing: dict[str, tuple[float, str]] = field(default_factory=dict)  # session -> (when, why) after its end
+    arrived: dict[str, set] = field(default_factory=dict)  # session -> (camera, pattern, polarization) taken
+    closing: dict[str, _Closing] = field(default_factory=dict)  # sessions whose end arrived
+    closed: dict[str, None] = field(default_factory=dict)  # the latest closed sessions, oldest first
     counts: dict[str, int] = field(default_factory=lambda: {"pairs": 0, "errors": 0, "duplicates": 0, "unpaired": 0,
-                                                              "unknown_session": 0})
+                                                              "unknown_session": 0, "late": 0, "never_arrived": 0})
 
     def __post_init__(self):
         self.early = EarlyMessages(self.config.start_wait_s, max_messages=self.config.max_pending)
 
+    def _close_at(self, session: str) -> float:
+        c = self.closing[session]
+        waiting = c.expected - self.arrived.get(session, set())
+        return c.last + (self.config.end_grace_s if waiting else min(SETTLE_S, self.config.end_grace_s))
+
     def deadline(self) -> float | None:
-        return min([t for t, _ in self.closing.values()] + [d for d in [self.early.deadline()] if d is not None],
-                   default=None)
+        times = [self._close_at(s) for s in self.closing]
+        if (d := self.early.deadline()) is not None:
+            times.append(d)
+        return min(times, default=None)
 
     def handle(self, event, now: float) -> list:
         if isinstance(event, SessionStarted):
@@ -81,9 +103,12 @@ class Pairing:
             return self._frame(event.frame, now)
         if isinstance(event, SessionEnded):
             end = event.end
-            # the last frames may still be on their way from the cameras
-            self.closing.setdefault(end.session, (now + self.config.end_grace_s,
-                                                  f"session {end.session} ended ({end.status})"))
+            start = self.sessions.get(end.session)
+            if start is None:  # it overtook its SessionStart too: it waits with the frames
+                return [self._unknown(m, why) for m, why in self.early.hold(end.session, end, now)]
+            if end.session not in self.closing and end.session not in self.closed:
+                # the last frames may still be on their way from the cameras
+                self.closing[end.session] = _Closing(end, delivered_frames(start, end), now)
             return []
         if isinstance(event, Tick):
             return self._tick(now)
@@ -93,22 +118,26 @@ class Pairing:
 
     def _start(self, start: SessionStart, now: float) -> list:
         self.sessions[start.session] = start
+        self.arrived.setdefault(start.session, set())
         while len(self.sessions) > MAX_SESSIONS:  # keep the latest few sessions' calibration
-            self.sessions.pop(next(iter(self.sessions)))
+            old = next(iter(self.sessions))
+            self.sessions.pop(old)
+            self.arrived.pop(old, None)
         out = []
-        for f in self.early.release(start.session):
-            out += self._frame(f, now)
+        for m in self.early.release(start.session):
+            out += self.handle(SessionEnded(m), now) if isinstance(m, SessionEnd) else self._frame(m, now)
         return out
 
     def _tick(self, now: float) -> list:
         out = [self._unknown(f, why) for f, why in self.early.expire(now)]
-        for session, (when, why) in list(self.closing.items()):
-            if when <= now:
-                del self.closing[session]
-                out += self._expire(session, why)
+        for session in [s for s in self.closing if self._close_at(s) <= now]:
+            out += self._close(session)
         return out
 
-    def _unknown(self, f: Frame, why: str) -> Log:
+    def _unknown(self, f, why: str) -> Log:
+        if isinstance(f, SessionEnd):
+            return Log("debug", "separator.unknown_end", f"SessionEnd of session {f.session!r}, which never started "
+                       f"here ({why})", {"session": f.session})
         self.counts["unknown_session"] += 1
         return Log("error", "separator.unknown_session", f"frame {f.camera}/{f.pattern}/{f.polarization} step "
                    f"{f.step} belongs to session {f.session!r}, which never started here ({why})",
@@ -118,11 +147,19 @@ class Pairing:
         start = self.sessions.get(f.session)
         if start is None:
             return [self._unknown(m, why) for m, why in self.early.hold(f.session, f, now)]
+        if f.session in self.closed:
+            self.counts["late"] += 1
+            return [Log("warning", "separator.late_frame", f"frame {f.camera}/{f.pattern}/{f.polarization} of session "
+                        f"{f.session} arrived after the session closed; ignored", {"camera": f.camera,
+                                                                                   "session": f.session})]
         if f.polarization not in ("cross", "parallel"):
             self.counts["errors"] += 1
             return [Log("error", "separator.bad_frame", f"frame {f.camera}/{f.pattern} step {f.step} has polarization "
                         f"{f.polarization!r}", {"camera": f.camera, "session": f.session})]
         out = []
+        self.arrived.setdefault(f.session, set()).add((f.camera, f.pattern, f.polarization))
+        if f.session in self.closing:
+            self.closing[f.session].last = now
         key = (f.session, f.camera, f.pattern, f.polarization)
         if key in self.pending:
             self.counts["duplicates"] += 1
@@ -160,8 +197,20 @@ class Pairing:
                            f"{f.pattern} (step {f.step}): too many pending", {"camera": f.camera, "session": session}))
         return out
 
-    def _expire(self, session: str, why: str) -> list:
+    def _close(self, session: str) -> list:
+        c = self.closing.pop(session)
+        self.closed[session] = None
+        while len(self.closed) > 4 * MAX_SESSIONS:
+            self.closed.pop(next(iter(self.closed)))
+        why = f"session {session} ended ({c.end.status})"
         out = []
+        never = sorted(c.expected - self.arrived.get(session, set()))
+        if never:
+            self.counts["never_arrived"] += len(never)
+            out.append(Log("error", "separator.never_arrived", f"{why}: {len(never)} frame(s) the cameras delivered "
+                           f"never reached the separator within {self.config.end_grace_s:g} s: "
+                           f"{', '.join('/'.join(k) for k in never[:8])}{' ...' if len(never) > 8 else ''}",
+                           {"session": session, "frames": ["/".join(k) for k in never]}))
         for k in [k for k in self.pending if k[0] == session]:
             f = self.pending.pop(k)
             self.counts["unpaired"] += 1

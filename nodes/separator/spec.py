@@ -7,7 +7,9 @@ SPEC = NodeSpec(
         "exposure_rtol": Param("float", 1e-6, "relative exposure difference tolerated within a pair", minimum=0.0),
         "max_pending": Param("int", 64, "unpaired frames kept per session before the oldest are dropped (counted)",
                              minimum=2),
-        "end_grace_s": Param("float", 5.0, "after SessionEnd, wait this long before reporting unpaired frames",
+        "end_grace_s": Param("float", 30.0, "after SessionEnd, wait up to this long after the last frame received "
+                             "for frames the session delivered that are still on their way (all in: 1 s), then "
+                             "report what is unpaired or never arrived",
                              minimum=0.0),
         "start_wait_s": Param("float", 10.0, "hold frames of a session whose SessionStart has not arrived yet (it "
                               "travels another way) this long, then report them", minimum=0.0),

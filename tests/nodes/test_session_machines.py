@@ -60,6 +60,9 @@ P_STATES = {
     "pending_cross": [pa.SessionStarted(start()), pa.FrameArrived(frame())],
     "closing": [pa.SessionStarted(start()), pa.FrameArrived(frame()), pa.SessionEnded(end())],
     "closing_empty": [pa.SessionStarted(start()), pa.SessionEnded(end())],
+    "closed": [pa.SessionStarted(start()), pa.FrameArrived(frame()), pa.FrameArrived(frame(pol="parallel")),
+               pa.SessionEnded(end()), 2.0],
+    "end_before_start": [pa.FrameArrived(frame()), pa.SessionEnded(end())],
 }
 P_EVENTS = {
     "start_s1": pa.SessionStarted(start()),
@@ -95,7 +98,13 @@ P_TABLE = {
     ("closing", "tick_late"): ["separator.unpaired"],
     ("closing_empty", "cross"): [], ("closing_empty", "parallel"): [], ("closing_empty", "parallel_wrong_shape"): [],
     ("closing_empty", "bad_polarization"): ["separator.bad_frame"],
-    ("closing_empty", "tick_late"): [],  # closed, with nothing left to report
+    ("closing_empty", "tick_late"): ["separator.never_arrived"],  # the end says full/cross was delivered
+    ("closing_empty", "tick_early"): [],  # waits for it: end_grace_s after the end
+    **{("closed", e): ["separator.late_frame"] for e in ("cross", "parallel", "parallel_wrong_shape",
+                                                         "bad_polarization")},
+    **{("end_before_start", e): [] for e in ("cross", "parallel", "parallel_wrong_shape", "bad_polarization")},
+    ("end_before_start", "start_s1"): [],  # the held frame and end are taken: the session closes on them
+    ("end_before_start", "tick_late"): ["separator.unknown_session", "separator.unknown_end"],
     **{(s, "end_s1"): [] for s in P_STATES},  # the end is noted: the grace starts
     **{(s, e): [] for s in P_STATES for e in ("start_s1", "start_s2") if (s, e) != ("held", "start_s1")},
 }
@@ -239,3 +248,31 @@ def test_collector_results_and_idle_exit():
     assert "Stop" not in signature(acts)
     acts, now = run(m, [co.SessionEnded(end("s2")), 1.5, 2.5], now)
     assert signature(acts)[-2:] == ["roughness.idle", "Stop"]
+
+
+def test_a_slow_separator_does_not_turn_a_complete_session_partial():
+    # The end comes straight from the lights; the separated patterns 7 s later (a stalled separator):
+    # the end says both were delivered, so the collector waits for them and makes complete maps.
+    m = co.Collector(co.CollectConfig(start_wait_s=5.0, end_grace_s=30.0))
+    complete = SessionEnd(status="complete", reason="", steps_total=4, steps_done=4, frames_expected=4,
+                          frames_received=4, retries=0, session="s1")
+    acts, now = run(m, [co.SessionStarted(start()), co.SessionEnded(complete), 5.0, 2.0])
+    assert signature(acts) == ["PrepareTable"]
+    acts, now = run(m, [co.PatternArrived(sep("full")), co.PatternArrived(sep("x"))], now)
+    assert signature(acts) == ["Compute"] and set(acts[0].frames) == {"full", "x"}
+    acts, now = run(m, [1.5], now)
+    assert signature(acts) == [] and not m.closing  # closed, nothing missing
+
+
+def test_the_separator_waits_for_delivered_frames_and_names_those_that_never_came():
+    m = pa.Pairing(pa.PairingConfig(end_grace_s=30.0))
+    complete = SessionEnd(status="complete", reason="", steps_total=4, steps_done=4, frames_expected=4,
+                          frames_received=4, retries=0, session="s1")
+    acts, now = run(m, [pa.SessionStarted(start()), pa.SessionEnded(complete), pa.FrameArrived(frame()), 7.0,
+                        pa.FrameArrived(frame(pol="parallel"))])
+    assert signature(acts) == ["PublishSeparated"]
+    acts, now = run(m, [29.0], now)
+    assert signature(acts) == []
+    acts, now = run(m, [1.5], now)
+    assert signature(acts) == ["separator.never_arrived"]
+    assert "cam0/x/cross" in acts[0].text and "cam0/x/parallel" in acts[0].text

@@ -224,7 +224,7 @@ def test_saturated_pixels_are_counted_masked_and_reported(small, tmp_path):
 
 def test_bad_manifest_fields(small):
     edit(small, lambda m: m["camera_model"].update(pose=[1, 2, 3]))
-    with pytest.raises(ManifestError, match="camera_model.pose needs 16 values"):
+    with pytest.raises(ManifestError, match="camera_model.pose: needs 16 values"):
         load_folder(small)
     proc = cli("process", str(small), check=False)
-    assert proc.returncode == 2 and "camera_model.pose needs 16 values" in proc.stderr
+    assert proc.returncode == 2 and "camera_model.pose: needs 16 values" in proc.stderr

@@ -54,6 +54,8 @@ def register(sub) -> None:
     ep.add_argument("--out", required=True)
     ep.add_argument("--camera", help="camera (default: every camera of the session, one folder each)")
     ep.add_argument("--format", choices=["png", "exr"], default="png", help="16-bit PNG (integer frames) or EXR")
+    ep.add_argument("--skip-damaged", action="store_true",
+                    help="export what a damaged recording still holds (default: refuse, naming the damage)")
     ep.set_defaults(func=run_export)
 
 
@@ -64,8 +66,8 @@ def progress(done: int, total: int | None, what: str) -> None:
 
 
 def summarize(path) -> dict:
+    from messages.recording import RecordingError, open_recording
     from messages.wire import DecodeError, decode
-    from messages.recording import open_recording
 
     rec = open_recording(path)
     counts: Counter = Counter()
@@ -73,8 +75,13 @@ def summarize(path) -> dict:
     first = last = None
     sessions: dict[str, dict] = {}
     n = 0
+    bad = 0
     for m in rec.messages():
         n += 1
+        try:
+            m.payload()
+        except RecordingError:
+            bad += 1
         counts[m.topic] += 1
         sizes[m.topic] += len(m.data)
         first = m.log_time if first is None else min(first, m.log_time)
@@ -104,7 +111,8 @@ def summarize(path) -> dict:
                        for t in sorted(counts)},
             "sessions": sessions, "drops": drops, "drops_total": sum(drops.values()),
             "recorder": {k: v for k, v in stats.items() if k != "topics"},
-            "metadata": sorted(rec.metadata), "attachments": sorted(rec.attachments)}
+            "metadata": sorted(rec.metadata), "attachments": sorted(rec.attachments),
+            "damage": rec.damage, "bad_messages": bad}
 
 
 def run_info(args) -> int:
@@ -113,9 +121,10 @@ def run_info(args) -> int:
         info = summarize(args.file)
     except RecordingError as exc:
         return fail(str(exc))
+    damaged = bool(info["damage"] or info["bad_messages"])
     if args.json:
         print_json(info)
-        return 0
+        return 1 if damaged else 0
     print(f"files:     {', '.join(info['files'])} ({info['bytes'] / 1e6:.1f} MB)"
           + ("" if info["complete"] else "  [no index: recorder killed? try `lightstage bag recover`]"))
     print(f"messages:  {info['messages']} over {info['duration_s']} s")
@@ -128,6 +137,12 @@ def run_info(args) -> int:
               f"{s.get('status', 'no end')} {s.get('frames', '')}")
     print(f"drops:     {info['drops_total']}" + (f" {info['drops']}" if info["drops_total"] else ""))
     print(f"stored:    metadata {', '.join(info['metadata'])}; attachments {', '.join(info['attachments']) or '-'}")
+    if damaged:
+        print(f"DAMAGED:   {len(info['damage'])} damaged part(s) skipped, {info['bad_messages']} unreadable "
+              f"message(s); `lightstage bag recover` keeps the rest:")
+        for line in info["damage"]:
+            print(f"  {line}")
+        return 1
     return 0
 
 
@@ -192,7 +207,7 @@ def run_export(args) -> int:
     from tools.capture_folder import export_session
     try:
         written = export_session(args.file, args.session, Path(args.out), camera=args.camera, fmt=args.format,
-                                 progress=lambda i, n: progress(i, n, "exporting"))
+                                 progress=lambda i, n: progress(i, n, "exporting"), skip_damaged=args.skip_damaged)
     except (RecordingError, ValueError) as exc:
         return fail(str(exc))
     if sys.stderr.isatty():

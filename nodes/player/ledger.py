@@ -1,0 +1,61 @@
+"""What a replay owes the graph at the end of a recording: the SessionEnds the recording never got (pure).
+
+A recording cut short (a recorder stopped or killed mid-session) holds a
+session's SessionStart and some of its frames but no SessionEnd; downstream
+nodes would wait for that end. The player notes, from the headers it
+republishes, each session's start, its frames and its end; at the end of the
+recording it publishes, for each session without an end, a SessionEnd
+``aborted`` whose ``steps_done`` counts the steps every camera delivered, so
+the separator and roughness nodes finish what the frames allow at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from messages.types import SessionEnd
+
+CUT_SHORT = "the recording ends before this session did (its recorder stopped or was killed): replayed what it holds"
+
+
+@dataclass
+class _Seen:
+    steps: list[tuple[str, str]]  # (polarization, pattern), capture order
+    cameras: list[str]
+    frames: set = field(default_factory=set)  # (camera, pattern, polarization)
+
+
+class SessionLedger:
+    def __init__(self):
+        self.sessions: dict[str, _Seen] = {}
+        self.ended: set[str] = set()
+
+    def observe(self, header: dict) -> None:
+        """One republished message's header (``messages.wire.decode_header``)."""
+        schema, session, body = header["schema"], header["session"], header["body"]
+        try:
+            if schema == "SessionStart":
+                steps = [(pol, pat) for pol in body["polarizations"] for pat in body["patterns"]]
+                self.sessions[session] = _Seen(steps, list(body["cameras"]))
+            elif schema == "SessionEnd":
+                self.ended.add(session)
+            elif schema == "Frame" and session in self.sessions:
+                self.sessions[session].frames.add((body["camera"], body["pattern"], body["polarization"]))
+        except (KeyError, TypeError):
+            pass  # a body that does not decode: its consumers count it; nothing to owe for it
+
+    def owed(self) -> list[SessionEnd]:
+        """The SessionEnds of the sessions that started and never ended, in start order."""
+        out = []
+        for sid, seen in self.sessions.items():
+            if sid in self.ended:
+                continue
+            done = 0
+            for pol, pat in seen.steps:
+                if not all((cam, pat, pol) in seen.frames for cam in seen.cameras):
+                    break
+                done += 1
+            out.append(SessionEnd(status="aborted", reason=CUT_SHORT, steps_total=len(seen.steps), steps_done=done,
+                                  frames_expected=len(seen.steps) * len(seen.cameras), frames_received=len(seen.frames),
+                                  retries=0, session=sid))
+        return out
