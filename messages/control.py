@@ -19,6 +19,10 @@ message             direction   meaning
 ``CommandReply``    node ->     the command's result or error, same id
 ``NodeShutdown``    -> node     stop now
 ``NodeBye``         node ->     I am stopping (why)
+``BindFailed``      node ->     I cannot bind my endpoint (taken): give me another
+``Reconnect``       -> node     publisher P moved: disconnect old endpoints, connect new
+``Admit``           -> node     also let these reliable subscribers in (an attached graph)
+``PeerRestarted``   -> node     node N was restarted (its state is new)
 ==================  ==========  ==================================================
 
 A node proves who it is with the ``token`` the launcher wrote into its
@@ -131,6 +135,58 @@ class NodeBye(Message):
 
 @register(registry="control")
 @dataclass
+class BindFailed(Message):
+    """The node could not bind ``endpoint`` (``error`` says why, e.g. the port is taken); it exits and the
+    launcher restarts it on a new endpoint, rewiring its subscribers."""
+
+    SCHEMA = "BindFailed"
+    VERSION = 1
+
+    name: str
+    token: str
+    endpoint: str
+    error: str
+
+
+@register(registry="control")
+@dataclass
+class Reconnect(Message):
+    """Publisher ``publisher`` now binds ``endpoints`` (kind -> endpoint) instead of ``old``."""
+
+    SCHEMA = "Reconnect"
+    VERSION = 1
+
+    publisher: str
+    old: dict[str, str]
+    endpoints: dict[str, str]
+
+
+@register(registry="control")
+@dataclass
+class Admit(Message):
+    """Let these subscribers (ZAP user -> key) through the node's reliable socket too."""
+
+    SCHEMA = "Admit"
+    VERSION = 1
+
+    users: dict[str, str]
+
+
+@register(registry="control")
+@dataclass
+class PeerRestarted(Message):
+    """Node ``node`` was restarted (``how`` it ended); whatever it held of a session is gone."""
+
+    SCHEMA = "PeerRestarted"
+    VERSION = 1
+
+    node: str
+    how: str
+    subscribes: list[str] = field(default_factory=list)
+
+
+@register(registry="control")
+@dataclass
 class Query(Message):
     """A tool's request to the launcher: ``op`` (graph, nodes, topics, topic_info, logs, command, shutdown) and
     its ``args``; see ``messages/CONTROL.md``."""
@@ -156,8 +212,8 @@ class QueryReply(Message):
 
 
 #: What each side may receive.
-TO_LAUNCHER = (NodeHello, NodeReady, CommandReply, NodeBye)
-TO_NODE = (GraphReady, NodeCommand, NodeShutdown)
+TO_LAUNCHER = (NodeHello, NodeReady, CommandReply, NodeBye, BindFailed)
+TO_NODE = (GraphReady, NodeCommand, NodeShutdown, Reconnect, Admit, PeerRestarted)
 
 
 def encode_control(msg: Message, *, source: str, pub_id: int, seq: int, topic: str = CONTROL_TOPIC) -> list:

@@ -13,7 +13,7 @@ import zmq
 
 from messages.control import QUERY_TOPIC, Query, QueryReply, decode_control, encode_control, plain
 from messages.wire import DecodeError, Message, Meta, decode, new_pub_id
-from tools.launch.registry import running_graphs
+from tools.launch.registry import RunDirError, running_graphs
 
 
 class GraphError(RuntimeError):
@@ -21,7 +21,10 @@ class GraphError(RuntimeError):
 
 
 def find_graph(graph_id: str | None = None) -> dict:
-    graphs = running_graphs()
+    try:
+        graphs = running_graphs()
+    except RunDirError as exc:
+        raise GraphError(str(exc)) from None
     if graph_id:
         for g in graphs:
             if g["graph_id"] == graph_id:
@@ -81,7 +84,7 @@ class GraphClient:
                               "publishers": {p["node"]: p["endpoints"] for p in t["publishers"] if not p.get("attached")}}
                   for t in self.request("topics")}
         return AttachedGraph(self.info["graph_id"], self.info.get("run_dir", ""),
-                             {t: v for t, v in topics.items() if v["publishers"]})
+                             {t: v for t, v in topics.items() if v["publishers"]}, query=self.info["query"])
 
     def subscribe(self, topic: str, hwm: int = 100) -> "TopicReader":
         info = self.request("topic_info", topic=topic)

@@ -1,4 +1,11 @@
-from nodes.runtime.spec import NodeSpec, Param, Pub, Sub
+from nodes.runtime.spec import UNKNOWN_FRAME_BYTES, NodeSpec, Param, Pub, Sub
+
+
+def frame_bytes(params: dict, _received: int) -> dict:
+    """An image of the configured size, up to 3 channels of float32 (the largest a Frame may hold)."""
+    w, h = params["width"], params["height"]
+    return {"frames": w * h * 3 * 4 if w and h else UNKNOWN_FRAME_BYTES}
+
 
 SPEC = NodeSpec(
     type="camera",
@@ -50,4 +57,5 @@ SPEC = NodeSpec(
         "session": Sub("/lights/session", "SessionStart"),
         "state": Sub("/lights/state", "LightState"),
     },
+    frame_bytes=frame_bytes,
 )

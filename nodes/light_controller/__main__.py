@@ -43,7 +43,8 @@ class LightController(NodeLogic):
             return
         self.backend = self._make_backend()
         self.device_ok = False
-        self.sequencer = sq.Sequencer(sq.Timing(p["settle_s"], p["frame_timeout_s"], p["ready_timeout_s"]))
+        self.sequencer = sq.Sequencer(sq.Timing(p["settle_s"], p["frame_timeout_s"], p["ready_timeout_s"],
+                                                p["reruns"]))
         self.driver = Driver(self.ctx, self.sequencer, self._execute)
         self.sessions_started = 0
         self._refused: str | None = None
@@ -115,6 +116,10 @@ class LightController(NodeLogic):
                 self.ctx.call_later(0.0, self._auto)
         elif isinstance(action, sq.Refuse):
             self._refused = action.text
+        elif isinstance(action, sq.Rerun):
+            self.ctx.log.warning("lights.rerun", f"capturing session {action.of} again as {action.session}",
+                                 session=action.session)
+            self.ctx.call_later(0.0, lambda: self._rerun(action))
         else:
             raise TypeError(f"unknown action {action!r}")
         return None
@@ -147,13 +152,26 @@ class LightController(NodeLogic):
         self.sessions_started += 1
         return sid
 
+    def _rerun(self, action) -> None:
+        try:
+            self._feed(sq.Start(action.session, action.steps, action.cameras, rerun_of=action.of))
+            self.sessions_started += 1
+        except CommandError as exc:
+            self.ctx.log.error("lights.rerun_failed", f"could not capture {action.of} again: {exc}")
+
+    def on_peer_restarted(self, node, how, subscribes):
+        if self.ctx.topic("session") in subscribes:  # it held state of the sessions it heard of
+            self.driver.feed(sq.PeerRestarted(node, how))
+
     def on_message(self, port, msg, meta):
         if not isinstance(msg, FrameNotice):
             return
+        source, pub_id = (meta.source, meta.pub_id) if meta is not None else (None, 0)
         if msg.step == FrameNotice.READY:
-            self.driver.feed(sq.Ready(msg.session, msg.camera, msg.status == "ok", msg.detail))
+            self.driver.feed(sq.Ready(msg.session, msg.camera, msg.status == "ok", msg.detail, source, pub_id))
         else:
-            self.driver.feed(sq.Delivered(msg.session, msg.camera, msg.step, msg.status == "ok", msg.detail))
+            self.driver.feed(sq.Delivered(msg.session, msg.camera, msg.step, msg.status == "ok", msg.detail,
+                                          source, pub_id))
 
     def on_command(self, name, args):
         if name == "capture":
@@ -208,6 +226,7 @@ class LightController(NodeLogic):
         if not hasattr(self, "backend"):
             return {}
         return {"sessions_run": self.sequencer.sessions_run, "busy": self.session is not None,
+                "refused_notices": self.sequencer.refused_notices,
                 "device_ok": self.device_ok, **self.backend.counters()}
 
 

@@ -40,27 +40,33 @@ class Start:
     session: str
     steps: tuple[tuple[str, str], ...]  # (polarization, pattern), in capture order
     cameras: tuple[str, ...]
+    rerun_of: str = ""  # the session this one captures again (it was aborted by a restart)
 
 
 @dataclass(frozen=True)
 class Ready:
-    """A camera's answer to the SessionStart (a FrameNotice of step -1)."""
+    """A camera's answer to the SessionStart (a FrameNotice of step -1). ``source`` and ``pub_id`` are the
+    publisher's (header) name and process instance: a camera answers for itself only."""
 
     session: str
     camera: str
     ok: bool
     detail: str = ""
+    source: str | None = None  # None: the camera itself (tests without headers)
+    pub_id: int = 0
 
 
 @dataclass(frozen=True)
 class Delivered:
-    """A camera's receipt for one step (a FrameNotice of step >= 0)."""
+    """A camera's receipt for one step (a FrameNotice of step >= 0); ``source``, ``pub_id`` as for Ready."""
 
     session: str
     camera: str
     step: int
     ok: bool
     detail: str = ""
+    source: str | None = None
+    pub_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -81,6 +87,14 @@ class DeviceLost:
 @dataclass(frozen=True)
 class Abort:
     reason: str
+
+
+@dataclass(frozen=True)
+class PeerRestarted:
+    """A node that holds session state (it subscribes to the sessions) was restarted: ``how`` it ended."""
+
+    node: str
+    how: str
 
 
 # ---------------------------------------------------------------- actions
@@ -131,6 +145,17 @@ class PublishEnd:
 
 
 @dataclass(frozen=True)
+class Rerun:
+    """Capture session ``of`` again as ``session`` (``ID.r1``, ``ID.r2``...): a restart mid-session lost what it
+    held. The result of ``of`` names ``session`` at once, so a waiting ``capture`` follows it."""
+
+    of: str
+    session: str
+    steps: tuple[tuple[str, str], ...]
+    cameras: tuple[str, ...]
+
+
+@dataclass(frozen=True)
 class Refuse:
     """The request cannot be taken (the command fails with this text)."""
 
@@ -145,6 +170,7 @@ class Timing:
     settle_s: float = 0.0
     frame_timeout_s: float = 20.0
     ready_timeout_s: float = 120.0
+    reruns: int = 1  # times a session aborted by a restart is captured again
 
 
 @dataclass
@@ -159,6 +185,9 @@ class _Session:
     frames_received: int = 0
     retries: int = 0
     latched_ns: int = 0
+    publishers: dict = field(default_factory=dict)  # camera -> pub_id of the process that answered for it
+    rerun_of: str = ""
+    generation: int = 0  # how many reruns led to this one
 
     @property
     def current(self) -> tuple[str, str]:
@@ -174,6 +203,7 @@ class Sequencer:
         self.session: _Session | None = None
         self.results: dict[str, dict] = {}  # recent sessions' outcomes, oldest first
         self.sessions_run = 0
+        self.refused_notices = 0  # notices not from the camera they name, or from another process of it
         self._due: float | None = None
 
     # ------------------------------------------------------------ queries
@@ -205,7 +235,9 @@ class Sequencer:
             return [Refuse(f"session {ev.session} has run already: give a new id")]
         if not ev.steps:
             return [Refuse("a session needs at least one step")]
-        s = self.session = _Session(ev.session, tuple(ev.steps), tuple(ev.cameras))
+        s = self.session = _Session(ev.session, tuple(ev.steps), tuple(ev.cameras), rerun_of=ev.rerun_of)
+        if ev.rerun_of in self.results:
+            s.generation = self.results[ev.rerun_of].get("generation", 0) + 1
         out = [PublishStart(s.id, s.cameras, len(s.steps)),
                Log("info", "lights.session_start", f"session {s.id}: {len(s.steps)} steps", {"session": s.id})]
         if self.timing.ready_timeout_s and s.cameras:  # dark until every camera answered the SessionStart
@@ -214,12 +246,29 @@ class Sequencer:
             return out
         return out + self._show()
 
+    def _authentic(self, ev, bind: bool) -> Log | None:
+        """Why a notice is not the named camera's own (None: it is). The first notice that counts (its answer
+        to the SessionStart, with ``bind``) fixes which process instance speaks for the camera."""
+        s = self.session
+        source = ev.camera if ev.source is None else ev.source
+        bound = s.publishers.setdefault(ev.camera, ev.pub_id) if bind and source == ev.camera else \
+            s.publishers.get(ev.camera, ev.pub_id)
+        if source == ev.camera and bound == ev.pub_id:
+            return None
+        self.refused_notices += 1
+        why = (f"published by {source!r}" if source != ev.camera else
+               "from another process than the one that answered the SessionStart")
+        return Log("warning", "lights.forged_notice", f"notice for camera {ev.camera} refused: {why}",
+                   {"camera": ev.camera, "source": source, "refused": self.refused_notices})
+
     def _on_Ready(self, ev: Ready, now: float) -> list:
         s = self.session
         if s is None or ev.session != s.id:
             return []  # a late answer of an earlier session
         if ev.camera not in s.cameras:
             return [self._unexpected(ev.camera)]
+        if (forged := self._authentic(ev, bind=self.state == "preparing")) is not None:
+            return [forged]
         if self.state != "preparing":
             return []  # a late answer (ready_timeout_s 0, or after the lights came on)
         if not ev.ok:
@@ -235,7 +284,10 @@ class Sequencer:
             return []  # a late receipt of an earlier session
         if ev.camera not in s.cameras:
             return [self._unexpected(ev.camera)]
-        if ev.step != s.step or self.state not in ("settling", "exposing"):
+        current = ev.step == s.step and self.state in ("settling", "exposing")
+        if (forged := self._authentic(ev, bind=current)) is not None:
+            return [forged]
+        if not current:
             return []  # a late receipt of an earlier step
         if not ev.ok:
             return [Log("warning", "lights.camera_error", f"{ev.camera} failed step {s.step}: {ev.detail}",
@@ -273,6 +325,18 @@ class Sequencer:
         if self.session is None:
             return [Refuse("no session is running")]
         return self._abort(ev.reason)
+
+    def _on_PeerRestarted(self, ev: PeerRestarted, now: float) -> list:
+        s = self.session
+        if s is None:
+            return []
+        out = self._abort(f"node {ev.node} restarted mid-session ({ev.how}): what it held of this session is lost")
+        if s.generation < self.timing.reruns:
+            root = s.id.rsplit(".r", 1)[0] if s.generation else s.id
+            again = f"{root}.r{s.generation + 1}"
+            self.results[s.id]["rerun"] = again
+            out.append(Rerun(s.id, again, s.steps, s.cameras))
+        return out
 
     def _on_Tick(self, ev: Tick, now: float) -> list:
         if self._due is None or now < self._due:
@@ -342,7 +406,7 @@ class Sequencer:
                          s.frames_received, s.retries)
         self.results[s.id] = {"status": status, "reason": reason, "frames_received": end.frames_received,
                               "frames_expected": end.frames_expected, "retries": s.retries,
-                              "cameras": list(s.cameras)}
+                              "cameras": list(s.cameras), "generation": s.generation}
         while len(self.results) > MAX_RESULTS:
             self.results.pop(next(iter(self.results)))
         return [end]

@@ -21,6 +21,8 @@ SPEC = NodeSpec(
         "ready_timeout_s": Param("float", 120.0, "wait this long for every camera to be ready for a session before "
                                  "lighting step 0, then abort (0: do not wait, for cameras that do not answer)",
                                  minimum=0.0),
+        "reruns": Param("int", 1, "capture a session again (new id, ID.r1) when a node holding its state (separator, "
+                        "roughness, recorder, a camera) was restarted mid-session; 0: only abort it", minimum=0),
         "auto_start": Param("bool", False, "start a session as soon as the graph is ready"),
         "auto_sessions": Param("int", 1, "sessions to run when auto_start is set", minimum=1),
         "scene": Param("dict", {"name": "orange"}, "simulated scene, sent to the cameras in SessionStart"),

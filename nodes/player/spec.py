@@ -58,4 +58,5 @@ SPEC = NodeSpec(
                           "downstream nodes finish", minimum=0.0),
     },
     publishes_from_params=recorded_publications,
+    republishes=True,  # verbatim messages of any source and size
 )

@@ -241,6 +241,8 @@ class StreamingWriter:
         self._small = bytearray()
         self._small_index: dict[int, list] = {}
         self._small_times = [0, 0]
+        self._small_count = 0
+        self.committed = 0  # messages in chunks handed to the OS (what a reader will find)
         self._write([MAGIC, _record_bytes(Header(PROFILE, library))])
         self._commit()
 
@@ -305,6 +307,7 @@ class StreamingWriter:
             t = self._small_times
             t[0], t[1] = min(t[0], log_time), max(t[1], log_time)
             self._small_index.setdefault(cid, []).append((log_time, len(self._small)))
+            self._small_count += 1
             self._small += head
             for p in parts:
                 self._small += p
@@ -322,6 +325,7 @@ class StreamingWriter:
         else:
             comp = ""
         self._chunk(records, len(head) + size, log_time, log_time, {cid: [(log_time, 0)]}, comp, crc=crc)
+        self.committed += 1
 
     def flush_small(self) -> None:
         if not self._small:
@@ -330,8 +334,10 @@ class StreamingWriter:
         crc = crc32(data)
         comp, payload = self._compress(data)
         self._chunk([payload], len(data), *self._small_times, self._small_index, comp, crc=crc)
+        self.committed += self._small_count
         self._small = bytearray()
         self._small_index = {}
+        self._small_count = 0
 
     def _chunk(self, payload: list, uncompressed: int, t0: int, t1: int, index: dict, comp: str, crc: int) -> None:
         from mcap.records import ChunkIndex, MessageIndex
@@ -434,6 +440,7 @@ class RecordingWriter:
         self.stats = stats  # callable -> dict, written as metadata into every file it closes
         self.files: list[Path] = []
         self.messages = 0
+        self._committed_before = 0  # in the files of the set already closed
         self.bytes_in = 0
         self._writer: StreamingWriter | None = None
         self._channels: dict[str, int] = {}
@@ -489,7 +496,13 @@ class RecordingWriter:
 
     def split(self) -> None:
         self._finish()
+        self._committed_before += self._writer.committed
         self._open_next()
+
+    @property
+    def committed(self) -> int:
+        """Messages in chunks handed to the OS, over every file of the set."""
+        return self._committed_before + (self._writer.committed if self._writer else 0)
 
     def _sync(self) -> None:
         if self.fsync:

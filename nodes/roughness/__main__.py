@@ -22,7 +22,8 @@ from .spec import SPEC
 class RoughnessNode(NodeLogic):
     def on_start(self):
         p = self.params
-        self.collector = co.Collector(co.CollectConfig(p["start_wait_s"], p["end_grace_s"], p["exit_when_idle_s"]))
+        self.collector = co.Collector(co.CollectConfig(p["start_wait_s"], p["end_grace_s"], p["exit_when_idle_s"],
+                                                       int(p["hold_max_mb"] * (1 << 20))))
         self.driver = Driver(self.ctx, self.collector, self._execute)
 
     def on_message(self, port, msg, meta):

@@ -85,6 +85,7 @@ class CollectConfig:
     start_wait_s: float = 10.0
     end_grace_s: float = 30.0
     exit_when_idle_s: float = 0.0
+    hold_max_bytes: int = 2 << 30
 
 
 @dataclass
@@ -109,7 +110,7 @@ class Collector:
     idle_due: float | None = None
 
     def __post_init__(self):
-        self.early = EarlyMessages(self.config.start_wait_s)
+        self.early = EarlyMessages(self.config.start_wait_s, max_bytes=self.config.hold_max_bytes)
 
     def _close_at(self, session: str) -> float:
         c = self.closing[session]

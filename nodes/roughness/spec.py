@@ -1,4 +1,4 @@
-from nodes.runtime.spec import NodeSpec, Param, Pub, Sub
+from nodes.runtime.spec import UNKNOWN_FRAME_BYTES, NodeSpec, Param, Pub, Sub
 
 SPEC = NodeSpec(
     type="roughness",
@@ -10,6 +10,8 @@ SPEC = NodeSpec(
         "workers": Param("int", 0, "estimation threads (0: one per core)", minimum=0),
         "min_confidence": Param("float", 0.5, "confidence at which a pixel counts as valid", minimum=0.0,
                                 maximum=1.0),
+        "hold_max_mb": Param("float", 2048.0, "at most this much of frames waiting for their SessionStart (the "
+                             "oldest beyond it are reported and dropped)", minimum=1.0),
         "start_wait_s": Param("float", 10.0, "hold frames of a session whose SessionStart has not arrived yet (it "
                               "travels another way) this long, then report them", minimum=0.0),
         "end_grace_s": Param("float", 30.0, "after SessionEnd, wait up to this long after the last pattern received "
@@ -25,4 +27,6 @@ SPEC = NodeSpec(
         "session": Sub("/lights/session", "SessionStart"),
         "end": Sub("/lights/end", "SessionEnd"),
     },
+    # a 3-channel float32 map of a 1-channel float32 plane at worst: 3x the largest frame received
+    frame_bytes=lambda params, received: {"maps": 3 * received if received else UNKNOWN_FRAME_BYTES},
 )

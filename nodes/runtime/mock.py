@@ -25,7 +25,7 @@ class MockContext(Context):
         self._remap = remap or {}
         self.published: list[tuple[str, Message]] = []  # (port, message)
         self.logs: list[dict] = []
-        self.log = Logger(self.name, "debug", sink=self._sink)
+        self.log = Logger(self.name, "debug", sink=self._sink, clock=lambda: self._clock)
         self._clock = 0.0
         self._timers: list[tuple[float, int, Timer]] = []
         self._tick = itertools.count()

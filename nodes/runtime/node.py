@@ -32,15 +32,16 @@ from typing import Any, Callable
 
 import zmq
 
-from messages.control import (TO_NODE, CommandReply, GraphReady, NodeBye, NodeCommand, NodeHello, NodeReady,
-                              NodeShutdown, decode_control, encode_control, plain)
+from messages.control import (TO_NODE, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand, NodeHello,
+                              NodeReady, NodeShutdown, PeerRestarted, Reconnect, decode_control, encode_control, plain)
 from messages.types import Log, Stats
 from messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
 from .spec import NodeSpec, ParamError, resolve_topic
-from .transport import Counters, PublishAborted, Publisher, SeqTracker, Subscription
+from .transport import BindError, Counters, PublishAborted, Publisher, SeqTracker, Subscription
 from .wiring import PubWiring, Wiring
 
 LEVELS = {"debug": 10, "info": 20, "warning": 30, "error": 40}
+EXIT_BIND_FAILED = 75  # EX_TEMPFAIL: the launcher restarts the node on a new endpoint
 SHUTDOWN_GRACE_S = 1.8  # a node exits within 2 s of SIGINT/SIGTERM, stuck or not
 
 
@@ -64,6 +65,9 @@ class NodeLogic:
     def on_command(self, name: str, args: dict) -> dict:
         raise CommandError(f"{self.ctx.name} has no command {name!r}")
 
+    def on_peer_restarted(self, node: str, how: str, subscribes: list[str]) -> None:
+        """Another node of the graph was restarted and lost what it held (``how``: how it ended)."""
+
     def on_stop(self) -> None: ...
 
     def stats_extra(self) -> dict:
@@ -71,19 +75,53 @@ class NodeLogic:
 
 
 class Logger:
-    """Structured logging: one line per record on stderr, and a ``Log`` message."""
+    """Structured logging: one line per record on stderr, and a ``Log`` message.
 
-    def __init__(self, name: str, level: str, sink: Callable[[str, str, str, dict], None] | None = None):
+    Warnings and errors are rate-limited per event code: at most
+    :attr:`BURST` of one event per :attr:`WINDOW_S`; the rest are counted
+    (``suppressed``, in the node's Stats) and summarised in one record when
+    the window has passed, so a flood of bad input is a few lines, not
+    100,000.
+    """
+
+    BURST = 10
+    WINDOW_S = 10.0
+
+    def __init__(self, name: str, level: str, sink: Callable[[str, str, str, dict], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic):
         self.name = name
         self.threshold = LEVELS[level]
         self.sink = sink
+        self.clock = clock
         self.json = os.environ.get("LIGHTSTAGE_LOG_FORMAT") == "json"
         self.counts = {k: 0 for k in LEVELS}
+        self.suppressed: dict[str, int] = {}  # event -> records not printed, in all
+        self._windows: dict[str, list] = {}  # event -> [window start, printed in it, suppressed in it]
 
     def log(self, level: str, event: str, text: str = "", **fields) -> None:
         self.counts[level] += 1
         if LEVELS[level] < self.threshold:
             return
+        if LEVELS[level] >= LEVELS["warning"] and not self._allow(level, event):
+            return
+        self._emit(level, event, text, fields)
+
+    def _allow(self, level: str, event: str) -> bool:
+        now = self.clock()
+        w = self._windows.get(event)
+        if w is None or now - w[0] >= self.WINDOW_S:
+            if w is not None and w[2]:
+                self._emit(level, event, f"{w[2]} more {event} records in {now - w[0]:.0f} s were not printed "
+                           f"(counted in the node's stats)", {"suppressed": w[2]})
+            self._windows[event] = w = [now, 0, 0]
+        if w[1] < self.BURST:
+            w[1] += 1
+            return True
+        w[2] += 1
+        self.suppressed[event] = self.suppressed.get(event, 0) + 1
+        return False
+
+    def _emit(self, level: str, event: str, text: str, fields: dict) -> None:
         stamp = time.strftime("%H:%M:%S", time.localtime()) + f".{int(time.time() * 1000) % 1000:03d}"
         if self.json:
             line = json.dumps({"t": time.time(), "level": level, "node": self.name, "event": event,
@@ -264,27 +302,27 @@ class NodeRunner(Context):
                        topic=topic, missing=sorted(missing))
 
     def _decode_error(self, label: str, exc: DecodeError) -> None:
-        c = self.counters[label]
-        # First few verbatim, then one in a hundred: the Stats count them all.
-        if c.decode_errors <= 5 or c.decode_errors % 100 == 0:
-            self.log.warning("node.decode_error", str(exc), topic=label, field=exc.field,
-                             count=c.decode_errors)
+        c = self.counters[label]  # the Stats count every one; the logger prints a few per period
+        self.log.warning("node.decode_error" if exc.field != "source" else "node.foreign_message", str(exc),
+                         topic=label, field=exc.field, count=c.decode_errors + c.foreign)
 
     def _setup(self) -> None:
+        if self.wiring.control:
+            self.control = self.zctx.socket(zmq.DEALER)
+            self.control.setsockopt(zmq.LINGER, 500)
+            self.control.setsockopt(zmq.MAXMSGSIZE, 16 << 20)
+            self.control.connect(self.wiring.control)
         self.publisher = Publisher(self.zctx, self.wiring.bind, source=self.name, pub_id=new_pub_id(),
-                                   hwm=self.params["reliable_hwm"], counters=self.counters)
+                                   hwm=self.params["reliable_hwm"], counters=self.counters,
+                                   admitted=self.wiring.admitted)
         for p in self.wiring.publications:
             self.publisher.add_topic(p.topic, p.schema, p.reliable_subscribers)
         for s in self.wiring.subscriptions:
             hwm = self.params["reliable_hwm"] if s.mode == "reliable" else self.params["latest_hwm"]
-            self.subs.append(Subscription(self.zctx, s, subscriber=self.name, hwm=hwm,
-                                          counters=self.counters, tracker=self.tracker))
-        if self.wiring.control:
-            self.control = self.zctx.socket(zmq.DEALER)
-            self.control.setsockopt(zmq.LINGER, 500)
-            self.control.connect(self.wiring.control)
-            self._control_send(NodeHello(name=self.name, pid=os.getpid(), token=self.wiring.token,
-                                         endpoints=dict(self.publisher.endpoints)))
+            self.subs.append(Subscription(self.zctx, s, subscriber=self.name, hwm=hwm, counters=self.counters,
+                                          tracker=self.tracker, user=self.wiring.user, key=self.wiring.key))
+        self._control_send(NodeHello(name=self.name, pid=os.getpid(), token=self.wiring.token,
+                                     endpoints=dict(self.publisher.endpoints)))
 
     def _control_send(self, msg: Message) -> None:
         """One control message to the launcher (``messages/control.py``), never blocking."""
@@ -313,8 +351,7 @@ class NodeRunner(Context):
                 msg, _ = decode_control(frames, TO_NODE)
             except DecodeError as exc:
                 self.control_errors += 1
-                if self.control_errors <= 5 or self.control_errors % 100 == 0:
-                    self.log.warning("node.bad_control", f"control message refused: {exc}", count=self.control_errors)
+                self.log.warning("node.bad_control", f"control message refused: {exc}", count=self.control_errors)
                 continue
             if isinstance(msg, GraphReady):
                 if not self._graph_ready:
@@ -324,6 +361,18 @@ class NodeRunner(Context):
                 self._run_command(msg)
             elif isinstance(msg, NodeShutdown):
                 self.stop("launcher asked" + (f": {msg.reason}" if msg.reason else ""))
+            elif isinstance(msg, Reconnect):
+                for sub in self.subs:
+                    kind = "reliable" if sub.mode == "reliable" else "lossy"
+                    if msg.old.get(kind) and msg.endpoints.get(kind):
+                        sub.reconnect(msg.old[kind], msg.endpoints[kind])
+                self.log.info("node.reconnect", f"publisher {msg.publisher} moved to {msg.endpoints}",
+                              publisher=msg.publisher)
+            elif isinstance(msg, Admit):
+                if self.publisher.gate is not None:
+                    self.publisher.gate.admit(msg.users)
+            elif isinstance(msg, PeerRestarted):
+                self._call(self.logic.on_peer_restarted, msg.node, msg.how, list(msg.subscribes))
 
     def _run_command(self, cmd: NodeCommand) -> None:
         reply = dict(name=self.name, token=self.wiring.token, id=cmd.id)
@@ -363,7 +412,9 @@ class NodeRunner(Context):
         if "stats" not in self._ports:
             return
         extra = {"handler_errors": self.handler_errors, "control_errors": self.control_errors, "pid": os.getpid(),
-                 "log_counts": dict(self.log.counts)}
+                 "log_counts": dict(self.log.counts), "log_suppressed": dict(self.log.suppressed)}
+        if self.publisher is not None and self.publisher.gate is not None:
+            extra["reliable_gate"] = self.publisher.gate.counters()
         try:
             extra.update(self.logic.stats_extra())
         except Exception as exc:  # noqa: BLE001
@@ -400,8 +451,16 @@ class NodeRunner(Context):
             _die_with_parent(self._launcher_pid)
         try:
             self._setup()
+        except BindError as exc:
+            self.log.error("node.bind_failed", f"cannot bind {exc.endpoint}: {exc.error}; the launcher gives "
+                           f"this node a new endpoint", endpoint=exc.endpoint)
+            self._control_send(BindFailed(name=self.name, token=self.wiring.token, endpoint=exc.endpoint,
+                                          error=exc.error))
+            if self.control is not None:
+                self.control.close(linger=500)
+            return EXIT_BIND_FAILED
         except zmq.ZMQError as exc:
-            self.log.error("node.bind_failed", f"cannot set up sockets: {exc}", bind=self.wiring.bind)
+            self.log.error("node.setup_failed", f"cannot set up sockets: {exc}", bind=self.wiring.bind)
             return 2
         self.log.info("node.start", f"{self.spec.type} node up", pid=os.getpid(),
                       publishes=[p.topic for p in self.wiring.publications],

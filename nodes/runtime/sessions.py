@@ -13,14 +13,30 @@ reason, for the node to report.
 
 from __future__ import annotations
 
+import numpy as np
+
+
+def message_bytes(msg) -> int:
+    """The bytes of a message's arrays (what holding it costs)."""
+    total = 0
+    for value in vars(msg).values():
+        if isinstance(value, np.ndarray):
+            total += value.nbytes
+        elif isinstance(value, dict):
+            total += sum(v.nbytes for v in value.values() if isinstance(v, np.ndarray))
+    return total
+
 
 class EarlyMessages:
-    """Per-session holding area, bounded in time (``wait_s``, counted from the first message held)
-    and in count (``max_messages`` over all sessions: beyond it the oldest is evicted)."""
+    """Per-session holding area, bounded in time (``wait_s``, counted from the first message held),
+    in count (``max_messages``) and in bytes (``max_bytes``) over all sessions: beyond them the oldest
+    is evicted."""
 
-    def __init__(self, wait_s: float, max_messages: int = 64):
+    def __init__(self, wait_s: float, max_messages: int = 64, max_bytes: int = 2 << 30):
         self.wait_s = wait_s
         self.max_messages = max_messages
+        self.max_bytes = max_bytes
+        self.bytes = 0
         self.held: dict[str, list] = {}
         self.due: dict[str, float] = {}
 
@@ -30,24 +46,32 @@ class EarlyMessages:
             self.held[session] = []
             self.due[session] = now + self.wait_s
         self.held[session].append(msg)
+        self.bytes += message_bytes(msg)
         evicted = []
-        while len(self) > self.max_messages:
+        while len(self) > self.max_messages or (self.bytes > self.max_bytes and len(self) > 0):
+            why = (f"more than {self.max_messages} messages" if len(self) > self.max_messages else
+                   f"more than {self.max_bytes >> 20} MB") + " wait for their sessions to start"
             oldest = next(s for s in self.held if self.held[s])
-            evicted.append((self.held[oldest].pop(0), f"more than {self.max_messages} messages wait for their "
-                                                      f"sessions to start"))
+            old = self.held[oldest].pop(0)
+            self.bytes -= message_bytes(old)
+            evicted.append((old, why))
         return evicted
 
     def release(self, session: str) -> list:
         """The messages held for ``session``, in arrival order (its SessionStart has arrived)."""
         self.due.pop(session, None)
-        return self.held.pop(session, [])
+        out = self.held.pop(session, [])
+        self.bytes -= sum(message_bytes(m) for m in out)
+        return out
 
     def expire(self, now: float) -> list[tuple[object, str]]:
         """(message, reason) of every session whose wait is over."""
         out = []
         for session in [s for s, t in self.due.items() if t <= now]:
             del self.due[session]
-            out.extend((m, f"no SessionStart within {self.wait_s:g} s") for m in self.held.pop(session, []))
+            for m in self.held.pop(session, []):
+                self.bytes -= message_bytes(m)
+                out.append((m, f"no SessionStart within {self.wait_s:g} s"))
         return out
 
     def deadline(self) -> float | None:

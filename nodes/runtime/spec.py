@@ -12,6 +12,7 @@ the node's namespace.
 from __future__ import annotations
 
 import fnmatch
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -44,6 +45,8 @@ class Param:
             value = float(value)
         if (self.type != "bool" and isinstance(value, bool)) or not isinstance(value, want):
             raise ParamError(f"parameter {name!r} expects {self.type}, got {type(value).__name__} {value!r}")
+        if not _finite(value):
+            raise ParamError(f"parameter {name!r} must hold finite numbers, got {value!r}")
         if self.choices is not None and value not in self.choices:
             raise ParamError(f"parameter {name!r} must be one of {list(self.choices)}, got {value!r}")
         if self.minimum is not None and value < self.minimum:
@@ -86,6 +89,10 @@ class Sub:
             raise TypeError(f"unknown delivery mode {self.mode!r}")
 
 
+SMALL_FRAME_BYTES = 16 << 20  # logs, stats, light states, a layout of thousands of LEDs
+UNKNOWN_FRAME_BYTES = 1 << 30  # a publisher that cannot say (a camera of unset size, a recording)
+
+
 COMMON_PARAMS: dict[str, Param] = {
     "stats_period_s": Param("float", 1.0, "seconds between Stats messages", minimum=0.05),
     "reliable_hwm": Param("int", 8, "messages queued per reliable subscriber before the publisher waits",
@@ -109,6 +116,12 @@ class NodeSpec:
     subscribes: Mapping[str, Sub] = field(default_factory=dict)
     #: publications that depend on the parameters (the player publishes what its recording holds)
     publishes_from_params: Callable[[dict], Mapping[str, Pub]] | None = None
+    #: the largest frame (one part of a message, bytes) each publication port may send, from the parameters
+    #: and the largest frame the node may receive (0: unknown); ports it leaves out send small messages
+    #: (:data:`SMALL_FRAME_BYTES`). The launcher sets each subscriber's limit from these.
+    frame_bytes: Callable[[dict, int], Mapping[str, int]] | None = None
+    #: the node republishes other nodes' messages verbatim (their ``source`` stays): the player
+    republishes: bool = False
 
     def all_params(self) -> dict[str, Param]:
         return {**COMMON_PARAMS, **self.params}
@@ -133,6 +146,16 @@ class NodeSpec:
         for name, p in declared.items():
             out[name] = p.check(name, given[name]) if name in given else p.default
         return out
+
+
+def _finite(value) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, (list, tuple)):
+        return all(_finite(v) for v in value)
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    return True
 
 
 def resolve_topic(name: str, namespace: str, node_name: str) -> str:

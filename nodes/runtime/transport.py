@@ -15,6 +15,14 @@ Slow joiners: a subscriber adds a marker subscription naming itself
 (:func:`nodes.runtime.wiring.join_topic`). A publisher sees it arrive through
 XPUB and holds its first reliable publish on a topic until every subscriber
 wired at launch has joined.
+
+Hostile peers: only subscribers with the launcher's credentials get through
+the reliable socket's handshake (``gate.py``); subscription messages larger
+than :data:`MAX_SUBSCRIPTION_BYTES` and data frames larger than the wiring's
+``max_bytes`` are refused by ZeroMQ itself; a message whose ``source`` is
+not wired to publish its topic is refused and counted (``foreign``), and a
+sequence jump no publisher can make (more than :data:`MAX_GAP`) is counted
+as ``seq_jumps``, not as 10^19 drops.
 """
 
 from __future__ import annotations
@@ -27,7 +35,11 @@ from typing import Callable
 import zmq
 
 from messages.wire import DecodeError, EncodeError, Message, Meta, decode, decode_raw, encode, frames_nbytes
+from .gate import DOMAIN, Gate
 from .wiring import SubWiring, join_topic, parse_join
+
+MAX_SUBSCRIPTION_BYTES = 64 << 10  # a topic name or join marker is far shorter
+MAX_GAP = 1 << 32  # a larger jump in one publisher's sequence numbers is no loss but a forgery or a bug
 
 
 @dataclass
@@ -44,6 +56,8 @@ class TopicCounters:
     decode_errors: int = 0
     rewinds: int = 0  # sequence went backwards (publisher restarted or a replay looped)
     publisher_restarts: int = 0
+    foreign: int = 0  # refused: the source is not wired to publish this topic
+    seq_jumps: int = 0  # a sequence jump larger than MAX_GAP (not counted as drops)
 
     def as_dict(self) -> dict:
         return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
@@ -69,14 +83,19 @@ class SeqTracker:
         """``midstream``: the subscriber joined this publisher's stream late; it starts where it joined."""
         key = (meta.topic, meta.source)
         prev = self._last.get(key)
-        if prev is None:
-            if not midstream:
-                c.drops += meta.seq  # a stream seen first at seq 5 lost 0..4
-        else:
-            pub_id, last = prev
-            if pub_id != meta.pub_id:
+        if prev is None or prev[0] != meta.pub_id:
+            if prev is not None:
                 c.publisher_restarts += 1
-                c.drops += meta.seq
+            if not midstream or prev is not None:
+                lost = meta.seq  # a stream seen first at seq 5 lost 0..4
+                if lost > MAX_GAP:
+                    c.seq_jumps += 1
+                else:
+                    c.drops += lost
+        else:
+            last = prev[1]
+            if meta.seq > last + MAX_GAP:
+                c.seq_jumps += 1
             elif meta.seq > last:
                 c.drops += meta.seq - last - 1
             else:
@@ -101,20 +120,27 @@ class Publisher:
     """The two publishing sockets of a node and the per-topic sequence counters."""
 
     def __init__(self, zctx: zmq.Context, bind: dict[str, str], *, source: str, pub_id: int,
-                 hwm: int, counters: Counters):
+                 hwm: int, counters: Counters, admitted: dict[str, str] | None = None):
         self.source = source
         self.pub_id = pub_id
         self.counters = counters
         self.topics: dict[str, _Topic] = {}
         self.lossy_prefixes: set[bytes] = set()  # what latest-mode subscribers asked for
+        # ``admitted`` (user -> key): only they pass the reliable socket's handshake; None: anyone (by hand)
+        self.gate = Gate(zctx, admitted) if admitted is not None else None
         self.reliable = zctx.socket(zmq.XPUB)
         self.reliable.setsockopt(zmq.XPUB_NODROP, 1)
         self.reliable.setsockopt(zmq.XPUB_VERBOSE, 1)
         self.reliable.setsockopt(zmq.SNDHWM, hwm)
         self.reliable.setsockopt(zmq.SNDTIMEO, 50)  # wake up to check for shutdown
+        self.reliable.setsockopt(zmq.MAXMSGSIZE, MAX_SUBSCRIPTION_BYTES)
+        if self.gate is not None:
+            self.reliable.plain_server = True
+            self.reliable.zap_domain = DOMAIN
         self.lossy = zctx.socket(zmq.XPUB)
         self.lossy.setsockopt(zmq.SNDHWM, max(hwm, 4))
         self.lossy.setsockopt(zmq.LINGER, 0)
+        self.lossy.setsockopt(zmq.MAXMSGSIZE, MAX_SUBSCRIPTION_BYTES)
         self.endpoints = {"reliable": _bind(self.reliable, bind["reliable"]),
                           "lossy": _bind(self.lossy, bind["lossy"])}
 
@@ -230,10 +256,24 @@ class Publisher:
         self.reliable.setsockopt(zmq.LINGER, linger_ms)
         self.reliable.close()
         self.lossy.close()
+        if self.gate is not None:
+            self.gate.close()
+
+
+class BindError(RuntimeError):
+    """An endpoint that cannot be bound (another process holds it)."""
+
+    def __init__(self, endpoint: str, error: str):
+        self.endpoint, self.error = endpoint, error
+        super().__init__(f"cannot bind {endpoint}: {error}")
 
 
 def _bind(sock: zmq.Socket, endpoint: str) -> str:
-    sock.bind(endpoint)
+    try:
+        sock.bind(endpoint)
+    except zmq.ZMQError as exc:
+        sock.close(linger=0)
+        raise BindError(endpoint, exc.strerror) from None
     return sock.getsockopt_string(zmq.LAST_ENDPOINT)
 
 
@@ -241,18 +281,24 @@ class Subscription:
     """One subscription port: a SUB socket connected to every publisher of its topics."""
 
     def __init__(self, zctx: zmq.Context, wiring: SubWiring, *, subscriber: str, hwm: int,
-                 counters: Counters, tracker: SeqTracker):
+                 counters: Counters, tracker: SeqTracker, user: str = "", key: str = ""):
         self.port = wiring.port
         self.mode = wiring.mode
         self.raw = wiring.raw
         self.topics = set(wiring.topics)
         self.midstream = set(wiring.midstream)
+        self.sources = {t: set(s) for t, s in wiring.sources.items()}
         self.counters = counters
         self.tracker = tracker
         self.batch = 8  # reliable: messages handled per wake-up (fewer polls; ports stay fair)
         self.socket = zctx.socket(zmq.SUB)
         self.socket.setsockopt(zmq.RCVHWM, hwm)
         self.socket.setsockopt(zmq.LINGER, 0)
+        if wiring.max_bytes:
+            self.socket.setsockopt(zmq.MAXMSGSIZE, wiring.max_bytes)
+        if self.mode == "reliable" and user:  # the publishers' gates let only wired subscribers in
+            self.socket.plain_username = user.encode()
+            self.socket.plain_password = key.encode()
         for topic in sorted(self.topics):
             self.socket.subscribe(topic.encode())
             if self.mode == "reliable":
@@ -260,8 +306,13 @@ class Subscription:
         for endpoint in sorted(set(wiring.publishers.values())):
             self.socket.connect(endpoint)
 
-    def connect(self, endpoint: str) -> None:
-        self.socket.connect(endpoint)
+    def reconnect(self, old: str, new: str) -> None:
+        """A publisher moved to another endpoint (it could not bind its first one)."""
+        try:
+            self.socket.disconnect(old)
+        except zmq.ZMQError:
+            pass  # never connected there
+        self.socket.connect(new)
 
     def receive(self, on_decode_error: Callable[[str, DecodeError], None]) -> list[tuple[Message, Meta]]:
         """Messages ready for the handler: one (reliable) or the newest of all queued (latest)."""
@@ -292,6 +343,12 @@ class Subscription:
             on_decode_error(label, exc)
             return None
         c = self.counters[meta.topic]
+        allowed = self.sources.get(meta.topic)
+        if allowed is not None and meta.source not in allowed:
+            c.foreign += 1
+            on_decode_error(label, DecodeError("source", f"{meta.source!r} is not wired to publish {meta.topic} "
+                                                         f"(wired: {', '.join(sorted(allowed))}); refused"))
+            return None
         c.in_msgs += 1
         c.in_bytes += meta.nbytes
         self.tracker.observe(meta, c, midstream=meta.source in self.midstream)

@@ -35,6 +35,12 @@ class SubWiring:
     #: publishers (by their ``source`` name) whose streams this subscription joins mid-way
     #: (an attached graph's): sequence numbers before the first one received are not losses
     midstream: list[str] = field(default_factory=list)
+    #: topic -> the ``source`` names that may publish on it (a message from anyone else is refused and
+    #: counted); a topic absent here takes any source (it has a republisher: the player)
+    sources: dict[str, list[str]] = field(default_factory=dict)
+    #: largest frame (part) a publisher of these topics may send, in bytes (0: no limit); larger ones are
+    #: refused by ZeroMQ before they take memory
+    max_bytes: int = 0
 
 
 @dataclass
@@ -51,6 +57,12 @@ class Wiring:
     run_dir: str = ""
     #: secret of this spawn of the node: proves to the launcher that control messages come from it
     token: str = ""
+    #: the node's credentials as a reliable subscriber (ZAP PLAIN user name and key, see gate.py)
+    user: str = ""
+    key: str = ""
+    #: user -> key of the subscribers allowed on this node's reliable socket (None: no gate, a node
+    #: started by hand)
+    admitted: dict[str, str] | None = None
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True)

@@ -12,7 +12,8 @@ from .spec import SPEC
 class SeparatorNode(NodeLogic):
     def on_start(self):
         p = self.params
-        self.pairing = Pairing(PairingConfig(p["exposure_rtol"], p["max_pending"], p["end_grace_s"], p["start_wait_s"]))
+        self.pairing = Pairing(PairingConfig(p["exposure_rtol"], p["max_pending"], p["end_grace_s"], p["start_wait_s"],
+                                             int(p["hold_max_mb"] * (1 << 20))))
         self.driver = Driver(self.ctx, self.pairing, self._execute)
 
     def on_message(self, port, msg, meta):

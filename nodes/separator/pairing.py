@@ -62,6 +62,7 @@ class PairingConfig:
     max_pending: int = 64
     end_grace_s: float = 30.0
     start_wait_s: float = 10.0
+    hold_max_bytes: int = 2 << 30
 
 
 @dataclass
@@ -83,7 +84,8 @@ class Pairing:
                                                               "unknown_session": 0, "late": 0, "never_arrived": 0})
 
     def __post_init__(self):
-        self.early = EarlyMessages(self.config.start_wait_s, max_messages=self.config.max_pending)
+        self.early = EarlyMessages(self.config.start_wait_s, max_messages=self.config.max_pending,
+                                   max_bytes=self.config.hold_max_bytes)
 
     def _close_at(self, session: str) -> float:
         c = self.closing[session]

@@ -1,4 +1,4 @@
-from nodes.runtime.spec import NodeSpec, Param, Pub, Sub
+from nodes.runtime.spec import UNKNOWN_FRAME_BYTES, NodeSpec, Param, Pub, Sub
 
 SPEC = NodeSpec(
     type="separator",
@@ -11,6 +11,8 @@ SPEC = NodeSpec(
                              "for frames the session delivered that are still on their way (all in: 1 s), then "
                              "report what is unpaired or never arrived",
                              minimum=0.0),
+        "hold_max_mb": Param("float", 2048.0, "at most this much of frames waiting for their SessionStart (the "
+                             "oldest beyond it are reported and dropped)", minimum=1.0),
         "start_wait_s": Param("float", 10.0, "hold frames of a session whose SessionStart has not arrived yet (it "
                               "travels another way) this long, then report them", minimum=0.0),
     },
@@ -20,4 +22,6 @@ SPEC = NodeSpec(
         "session": Sub("/lights/session", "SessionStart"),
         "end": Sub("/lights/end", "SessionEnd", optional=True),
     },
+    # float32 planes of what came in as 8-bit at worst: 4x the largest frame received
+    frame_bytes=lambda params, received: {"separated": 4 * received if received else UNKNOWN_FRAME_BYTES},
 )

@@ -17,4 +17,6 @@ SPEC = NodeSpec(
                          choices=("pattern", "noise")),
     },
     publishes={"frames": Pub("frames", "Frame", "synthetic frames")},
+    frame_bytes=lambda p, _r: {"frames": p["width"] * p["height"] * p["channels"] * {"u1": 1, "u2": 2, "f4": 4}[
+        p["dtype"]]},
 )

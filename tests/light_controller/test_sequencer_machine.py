@@ -97,6 +97,10 @@ EVENTS = {
     "delivered_old_step": sq.Delivered("s1", "cam0", -5, True),
     "delivered_stranger": sq.Delivered("s1", "cam9", 0, True),
     "delivered_other_session": sq.Delivered("s0", "cam0", 0, True),
+    "ready_forged": sq.Ready("s1", "cam0", False, "forged", source="cam1", pub_id=5),
+    "delivered_forged": sq.Delivered("s1", "cam0", 0, True, source="evil", pub_id=5),
+    "delivered_other_process": sq.Delivered("s1", "cam0", 0, True, source="cam0", pub_id=77),
+    "peer_restarted": sq.PeerRestarted("separator", "signal SIGKILL"),
     "shown": sq.Shown(99),
     "show_failed": sq.ShowFailed("port vanished"),
     "device_lost": sq.DeviceLost("no PONG"),
@@ -149,8 +153,15 @@ TABLE = {
                                                     "within 2.0 s"),
     ("exposing_last_step", "tick_due"): ("showing", ["Log", "Show"], None),
     ("exposing_last_step", "delivered_last_cam1"): ("exposing", [], None),
+    **{(s, e): (base(s), ["Log"], None) for s in STATES if s != "idle"
+       for e in ("ready_forged", "delivered_forged")},
+    # a process other than the one that answered the SessionStart (pub_id 0 here) does not speak for cam0
+    **{(s, "delivered_other_process"): (base(s), ["Log"], None)
+       for s in STATES if s not in ("idle", "preparing")},
     **{(s, "device_lost"): ("idle", ABORT, "light device lost: no PONG") for s in STATES if s != "idle"},
     **{(s, "abort"): ("idle", ABORT, "operator") for s in STATES if s != "idle"},
+    **{(s, "peer_restarted"): ("idle", ABORT + ["Rerun"], "node separator restarted mid-session (signal SIGKILL)")
+       for s in STATES if s != "idle"},
     **{(s, e): (base(s), ["Log"], None)
        for s in STATES if s != "idle" for e in ("ready_stranger", "delivered_stranger")},
 }
@@ -211,6 +222,18 @@ def test_a_complete_session_end_to_end():
         ("complete", 2, 4, 4, 0)
     assert m.state == "idle" and m.result("s1")["status"] == "complete"
     assert [type(a).__name__ for a in acts[-3:]] == ["LightsOff", "Log", "PublishEnd"]
+
+
+def test_a_rerun_is_linked_to_the_session_it_repeats_and_happens_once():
+    m = new()
+    acts = m.handle(sq.Start("s1", STEPS, CAMS), 0.0) + m.handle(sq.PeerRestarted("roughness", "exit code 1"), 1.0)
+    (rerun,) = [a for a in acts if isinstance(a, sq.Rerun)]
+    assert (rerun.of, rerun.session, rerun.steps) == ("s1", "s1.r1", STEPS)
+    assert m.result("s1")["rerun"] == "s1.r1"  # at once: a waiting capture follows it
+    m.handle(sq.Start("s1.r1", rerun.steps, rerun.cameras, rerun_of="s1"), 1.0)
+    acts = m.handle(sq.PeerRestarted("roughness", "exit code 1"), 2.0)
+    assert not [a for a in acts if isinstance(a, sq.Rerun)], "reruns: 1 means one rerun, not a loop"
+    assert m.result("s1.r1")["status"] == "aborted"
 
 
 def test_ready_timeout_zero_shows_at_once_and_late_answers_are_ignored():

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import nodes
-from nodes.runtime.spec import NodeSpec, ParamError, is_glob, match_topics, resolve_topic
+from nodes.runtime.spec import (SMALL_FRAME_BYTES, UNKNOWN_FRAME_BYTES, NodeSpec, ParamError, is_glob, match_topics,
+                                resolve_topic)
 from nodes.runtime.wiring import PubWiring, SubWiring, Wiring
 from .parse import LaunchDescription, LaunchError, NodeDecl
 from .registry import run_base
@@ -73,6 +74,7 @@ class AttachedGraph:
     run_dir: str
     #: topic -> {"schema": str, "publishers": {node: {"reliable": endpoint, "lossy": endpoint}}}
     topics: dict[str, dict]
+    query: str = ""  # its launcher's query endpoint (to be admitted through its nodes' gates)
 
     def publisher_name(self, node: str) -> str:
         return f"{node}@{self.graph_id}"
@@ -230,30 +232,73 @@ def assign_endpoints(graph: Graph, graph_id: str | None = None) -> Graph:
     graph.run_dir = str(run_dir)
     graph.control = f"ipc://{run_dir}/control"
     graph.query = f"ipc://{run_dir}/query"
-    desc = graph.description
-    binds: dict[str, dict[str, str]] = {}
-    for name, gn in graph.nodes.items():
-        if desc.transport == "tcp":
-            binds[name] = {mode: f"tcp://{desc.host}:{_free_tcp_port(desc.host)}" for mode in ("reliable", "lossy")}
-        else:
-            stem = name.replace("/", ".")
-            binds[name] = {"reliable": f"ipc://{run_dir}/{stem}.r", "lossy": f"ipc://{run_dir}/{stem}.l"}
+    binds = {name: new_endpoints(graph, name) for name in graph.nodes}
     external = graph.external_publishers()
     binds.update({qualified: eps for qualified, (_, eps) in external.items()})
+    keys = {name: secrets.token_hex(16) for name in graph.nodes}
+    sizes = topic_frame_bytes(graph)
     for name, gn in graph.nodes.items():
-        pubs = []
+        pubs, admitted = [], {}
         for port, topic in gn.pubs.items():
             info = graph.topics[topic]
             reliable = sorted({sub for sub, mode in info.subscribers if mode == "reliable"})
             pubs.append(PubWiring(port, topic, info.schema, reliable))
+            admitted.update({subscriber_user(graph.graph_id, s): keys[s] for s in reliable})
         subs = []
         for port, (topics, mode) in gn.subs.items():
             endpoint_kind = "reliable" if mode == "reliable" else "lossy"
             publishers = {p: binds[p][endpoint_kind] for t in topics for p in graph.topics[t].publishers}
             midstream = sorted({external[p][0] for p in publishers if p in external})
+            sources = {}
+            for t in topics:
+                pubs_t = graph.topics[t].publishers
+                if not any(p not in external and graph.nodes[p].spec.republishes for p in pubs_t):
+                    sources[t] = sorted(external[p][0] if p in external else p for p in pubs_t)
+            limit = max([sizes.get(t, UNKNOWN_FRAME_BYTES) for t in topics] or [SMALL_FRAME_BYTES])
             subs.append(SubWiring(port, topics, mode, publishers, raw=gn.spec.subscribes[port].raw,
-                                  midstream=midstream))
+                                  midstream=midstream, sources=sources, max_bytes=limit + (1 << 20)))
         gn.wiring = Wiring(name=name, type=gn.spec.type, namespace=gn.decl.namespace, params=gn.params,
                            bind=binds[name], publications=pubs, subscriptions=subs, control=graph.control,
-                           graph_id=graph.graph_id, run_dir=graph.run_dir)
+                           graph_id=graph.graph_id, run_dir=graph.run_dir, user=subscriber_user(graph.graph_id, name),
+                           key=keys[name], admitted=admitted)
     return graph
+
+
+def new_endpoints(graph: Graph, name: str, attempt: int = 0) -> dict[str, str]:
+    """Endpoints for a node to bind: free tcp ports, or ipc sockets in the run directory (``attempt`` > 0:
+    after a bind failure, names no one else chose)."""
+    desc = graph.description
+    if desc.transport == "tcp":
+        return {mode: f"tcp://{desc.host}:{_free_tcp_port(desc.host)}" for mode in ("reliable", "lossy")}
+    stem = name.replace("/", ".") + (f".{attempt}" if attempt else "")
+    return {"reliable": f"ipc://{graph.run_dir}/{stem}.r", "lossy": f"ipc://{graph.run_dir}/{stem}.l"}
+
+
+def subscriber_user(graph_id: str, node: str) -> str:
+    """A node's user name at its publishers' gates (``nodes/runtime/gate.py``)."""
+    return f"{graph_id}/{node}"
+
+
+def topic_frame_bytes(graph: Graph) -> dict[str, int]:
+    """The largest frame each topic may carry, from its publishers' declarations (``NodeSpec.frame_bytes``).
+
+    A node's outputs may depend on what it receives (the separator's planes are as large as the
+    cameras' frames), so the sizes are propagated through the graph until they settle.
+    """
+    sizes = {t: UNKNOWN_FRAME_BYTES for t in (graph.attached.topics if graph.attached else {})}
+    for _ in range(len(graph.nodes) + 1):
+        changed = False
+        for gn in graph.nodes.values():
+            received = max([sizes.get(t, 0) for ts, _ in gn.subs.values() for t in ts] or [0])
+            if gn.spec.republishes:
+                declared = {port: UNKNOWN_FRAME_BYTES for port in gn.pubs}
+            else:
+                declared = dict(gn.spec.frame_bytes(gn.params, received)) if gn.spec.frame_bytes else {}
+            for port, topic in gn.pubs.items():
+                size = min(UNKNOWN_FRAME_BYTES, max(SMALL_FRAME_BYTES, declared.get(port, SMALL_FRAME_BYTES)))
+                if sizes.get(topic, 0) < size:
+                    sizes[topic] = size
+                    changed = True
+        if not changed:
+            break
+    return sizes

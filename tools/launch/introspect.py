@@ -29,7 +29,7 @@ class QueryError(Exception):
 
 
 class Introspection:
-    OPS = ("graph", "nodes", "topics", "topic_info", "logs", "command", "shutdown")
+    OPS = ("graph", "nodes", "topics", "topic_info", "logs", "command", "shutdown", "admit")
 
     def __init__(self, supervisor):
         self.sup = supervisor
@@ -54,6 +54,14 @@ class Introspection:
             self.monitor.subscribe(gn.pubs["log"].encode())
             self.monitor.subscribe(gn.pubs["stats"].encode())
             self.monitor.connect(gn.wiring.bind["lossy"])
+
+    def reconnect(self, old: dict, new: dict) -> None:
+        """A node moved to new endpoints: watch its lossy socket there."""
+        try:
+            self.monitor.disconnect(old["lossy"])
+        except zmq.ZMQError:
+            pass
+        self.monitor.connect(new["lossy"])
 
     def sockets(self) -> list:
         return [self.query, self.monitor]
@@ -209,6 +217,14 @@ class Introspection:
             raise QueryError("command: 'args' must be a map")
         self.sup.relay_command(node, name, cargs, float(timeout), reply)
         return _LATER  # answered when the node replies
+
+    def _q_admit(self, args, reply) -> dict:
+        users = args.get("users")
+        if not isinstance(users, dict) or not all(isinstance(k, str) and isinstance(v, str) and len(v) >= 16
+                                                  for k, v in users.items()):
+            raise QueryError("admit needs 'users': a map of user name -> key (16 characters or more)")
+        self.sup.admit(users)
+        return {"admitted": sorted(users)}
 
     def _q_shutdown(self, args, reply) -> dict:
         self.sup.request_stop(f"shutdown requested: {args.get('reason', '')}")

@@ -38,6 +38,8 @@ from typing import Any
 
 import yaml
 
+from messages.document import DocumentError, compose, to_python
+
 ARG_TYPES = {"str": str, "int": int, "float": float, "bool": bool}
 SUBST = re.compile(r"\$\((\w+)(?:\s+([^)]*?))?\)")
 
@@ -107,12 +109,7 @@ def _line(node: yaml.Node) -> int:
     return node.start_mark.line + 1
 
 
-def _to_python(node: yaml.Node) -> Any:
-    loader = yaml.SafeLoader("")
-    try:
-        return loader.construct_object(node, deep=True)
-    finally:
-        loader.dispose()
+_to_python = to_python
 
 
 _KIND = {yaml.MappingNode: "a mapping", yaml.SequenceNode: "a list", yaml.ScalarNode: "a scalar"}
@@ -200,10 +197,10 @@ def parse_override(text: str) -> tuple[str, Any]:
     if not sep or not name:
         raise LaunchError([f"command line: expected name:=value or node.param:=value, got {text!r}"])
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError as exc:
+        node = compose(raw, f"command line ({name})") if raw.strip() else None
+    except DocumentError as exc:
         raise LaunchError([f"command line: cannot read value of {name!r}: {exc}"]) from None
-    return name, value
+    return name, to_python(node) if node is not None else ""
 
 
 def load(path: str | os.PathLike, overrides: list[str] | None = None) -> LaunchDescription:
@@ -254,11 +251,9 @@ def _load_file(path: Path, arg_values: dict, problems: list[str], files: list[st
         return None
     files.append(str(path))
     try:
-        root = yaml.compose(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = mark.line + 1 if mark else 1
-        problems.append(f"{path}:{line}: not valid YAML: {getattr(exc, 'problem', exc)}")
+        root = compose(text, str(path))  # no aliases, no tags beyond plain YAML, bounded depth
+    except DocumentError as exc:
+        problems.append(str(exc))
         return None
     if root is None:
         problems.append(f"{path}:1: empty launch file (expected a mapping with 'nodes')")

@@ -11,17 +11,39 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import stat
 import tempfile
 import time
 from pathlib import Path
 
 
+class RunDirError(RuntimeError):
+    """The run directory's base cannot be trusted (another user's, a symlink, not a folder)."""
+
+
 def run_base() -> Path:
-    """Where running graphs keep their sockets and registry (private to this user)."""
+    """Where running graphs keep their sockets and registry: private to this user, or RunDirError.
+
+    A base someone else made (another user could then read or replace the sockets and the wiring files
+    with their secrets), a symlink or a file is refused, never adopted.
+    """
     root = os.environ.get("LIGHTSTAGE_RUN_DIR") or os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
     base = Path(root) / f"lightstage-{os.getuid()}"
-    base.mkdir(mode=0o700, exist_ok=True)
-    os.chmod(base, 0o700)
+    try:
+        base.mkdir(mode=0o700)
+    except FileExistsError:
+        pass
+    except OSError as exc:
+        raise RunDirError(f"cannot create the run directory {base}: {exc.strerror}") from None
+    st = os.lstat(base)
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        raise RunDirError(f"{base} is a symlink or not a folder: refusing to keep sockets there (remove it, or set "
+                          f"LIGHTSTAGE_RUN_DIR)")
+    if st.st_uid != os.getuid():
+        raise RunDirError(f"{base} belongs to uid {st.st_uid}, not to this user (uid {os.getuid()}): refusing to "
+                          f"keep sockets there (remove it, or set LIGHTSTAGE_RUN_DIR)")
+    if st.st_mode & 0o077:
+        os.chmod(base, 0o700)
     return base
 
 

@@ -30,18 +30,24 @@ from pathlib import Path
 
 import zmq
 
-from messages.control import (TO_LAUNCHER, CommandReply, GraphReady, NodeBye, NodeCommand, NodeHello, NodeReady,
-                              decode_control, encode_control, plain)
+from messages.control import (TO_LAUNCHER, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
+                              NodeHello, NodeReady, PeerRestarted, Reconnect, decode_control, encode_control, plain)
 from messages.wire import DecodeError, new_pub_id
-from .graph import Graph, GraphNode
+from .graph import Graph, GraphNode, new_endpoints
 from .registry import write_entry
 
 ESCALATION = ((signal.SIGINT, 2.5), (signal.SIGTERM, 1.5), (signal.SIGKILL, 1.0))
 MAX_BACKOFF_S = 10.0
+EXIT_BIND_FAILED = 75  # a node that could not bind its endpoint (nodes/runtime/node.py)
+MAX_REBINDS = 5
 
 
 def say(text: str) -> None:
     print(f"[launch] {text}", file=sys.stderr, flush=True)
+
+
+def how_it_ended(code: int) -> str:
+    return f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
 
 
 @dataclass
@@ -58,6 +64,9 @@ class NodeProcess:
     identity: bytes | None = None  # its control socket's routing id, once it said hello with its token
     token: str = ""
     last_stats: dict | None = None
+    rebinds: int = 0  # restarts on a new endpoint after a BindFailed
+    rebind: bool = False  # it said BindFailed: restart it on a new endpoint
+    restart_pending: str = ""  # how it ended, to tell the others once the new process said hello
 
     @property
     def name(self) -> str:
@@ -89,6 +98,7 @@ class Supervisor:
         self._pub_id = new_pub_id()
         self._seq = itertools.count()
         self.control_errors = 0  # control messages refused (unreadable, wrong type, wrong token)
+        self.admitted: dict[str, str] = {}  # subscribers of attached graphs let through every node's gate
         self.introspection = Introspection(self)
 
     # ------------------------------------------------------------ setup
@@ -97,7 +107,8 @@ class Supervisor:
         write_entry(self.graph.run_dir, {
             "graph_id": self.graph.graph_id, "pid": os.getpid(), "query": self.graph.query,
             "file": self.graph.description.file, "started": self.started, "ready": self.graph_ready,
-            "run_dir": self.graph.run_dir})
+            "run_dir": self.graph.run_dir,
+            "attached_to": self.graph.attached.graph_id if self.graph.attached else ""})
 
     def _open_sockets(self) -> None:
         self.control = self.zctx.socket(zmq.ROUTER)
@@ -108,6 +119,7 @@ class Supervisor:
     def _spawn(self, np_: NodeProcess) -> None:
         np_.token = secrets.token_hex(16)
         np_.gn.wiring.token = np_.token
+        np_.gn.wiring.admitted = {**(np_.gn.wiring.admitted or {}), **self.admitted}
         np_.wiring_path.write_text(np_.gn.wiring.to_json())
         os.chmod(np_.wiring_path, 0o600)
         env = dict(os.environ, LIGHTSTAGE_LAUNCHER_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
@@ -199,6 +211,9 @@ class Supervisor:
                 decl = np_.gn.decl
                 how = f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
                 self._fail_commands_of(np_.name, f"node {np_.name} exited ({how}) before answering")
+                if (np_.rebind or code == EXIT_BIND_FAILED) and np_.rebinds < MAX_REBINDS and not self.stopping:
+                    self._move(np_)
+                    continue
                 if decl.respawn.enabled and np_.restarts < decl.respawn.max_restarts:
                     delay = min(MAX_BACKOFF_S, decl.respawn.backoff_s * (2 ** np_.restarts))
                     np_.state = "pending"
@@ -218,6 +233,7 @@ class Supervisor:
                     self.exit_code = 1
             elif np_.state == "pending" and np_.proc is not None and now >= np_.next_start:
                 np_.restarts += 1
+                np_.restart_pending = how_it_ended(np_.exit_codes[-1])
                 self._spawn(np_)
         if all(p.state in ("exited", "failed") for p in self.procs.values()):
             self.request_stop("all nodes exited")
@@ -242,6 +258,11 @@ class Supervisor:
                 continue
             if isinstance(msg, NodeHello):
                 np_.identity = ident
+                if np_.restart_pending:  # a respawned node: the others may hold state it lost
+                    self._broadcast(PeerRestarted(node=np_.name, how=np_.restart_pending,
+                                                  subscribes=sorted({t for ts, _ in np_.gn.subs.values() for t in ts})),
+                                    but=np_.name)
+                    np_.restart_pending = ""
             elif np_.identity != ident:
                 self._refuse(f"{msg.SCHEMA} for node {msg.name!r} from a socket that did not say hello")
                 continue
@@ -256,6 +277,9 @@ class Supervisor:
                 pending.reply(msg.ok, msg.result, msg.error)
             elif isinstance(msg, NodeBye):
                 np_.ready = False
+            elif isinstance(msg, BindFailed):
+                np_.rebind = True
+                say(f"node {np_.name} cannot bind {msg.endpoint} ({msg.error}); moving it to a new endpoint")
 
     def _refuse(self, why: str) -> None:
         self.control_errors += 1
@@ -273,6 +297,36 @@ class Supervisor:
             for p in self.procs.values():
                 self._send_control(p, GraphReady())
             say(f"graph ready: {len(self.procs)} nodes, query endpoint {self.graph.query}")
+
+    def _broadcast(self, msg, but: str = "") -> None:
+        for p in self.procs.values():
+            if p.name != but:
+                self._send_control(p, msg)
+
+    def admit(self, users: dict[str, str]) -> None:
+        """Let subscribers of an attached graph through every node's reliable gate (now and after respawns)."""
+        self.admitted.update(users)
+        self._broadcast(Admit(users=dict(users)))
+
+    def _move(self, np_: NodeProcess) -> None:
+        """Restart a node that could not bind its endpoint on a new one, and rewire whoever subscribes to it."""
+        np_.rebind = False
+        np_.rebinds += 1
+        old = dict(np_.gn.wiring.bind)
+        new = new_endpoints(self.graph, np_.name, attempt=np_.rebinds)
+        np_.gn.wiring.bind = new
+        for other in self.procs.values():
+            touched = False
+            for sub in other.gn.wiring.subscriptions:
+                if np_.name in sub.publishers:
+                    sub.publishers[np_.name] = new["reliable" if sub.mode == "reliable" else "lossy"]
+                    touched = True
+            if touched and other is not np_:
+                other.wiring_path.write_text(other.gn.wiring.to_json())  # for its own respawns
+                self._send_control(other, Reconnect(publisher=np_.name, old=old, endpoints=new))
+        self.introspection.reconnect(old, new)
+        say(f"node {np_.name}: new endpoints {new['reliable']}, {new['lossy']}")
+        self._spawn(np_)
 
     def _send_control(self, np_: NodeProcess, msg) -> bool:
         if np_.identity is None:

@@ -42,6 +42,7 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
     message published before a listener joined cannot be missed.
     """
     lights = find_node(client, "light_controller", node)
+    restarts = {n["name"]: n["restarts"] for n in client.request("nodes") if n["type"] == "roughness"}
     started = client.command(lights, "capture", {"session": session} if session else {}, timeout_s=30.0)
     sid = started["session"]
     out = {"session": sid, "node": lights, "steps": started["steps"]}
@@ -50,20 +51,41 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
     deadline = time.monotonic() + timeout_s
     while True:
         res = client.command(lights, "result", {"session": sid})
+        if res["status"] != "running" and res.get("rerun"):  # aborted by a restart, captured again
+            out.setdefault("reruns", []).append({"session": sid, "reason": res["reason"]})
+            sid = out["session"] = res["rerun"]
+            restarts = {n["name"]: n["restarts"] for n in client.request("nodes") if n["type"] == "roughness"}
+            continue
         if res["status"] != "running":
             break
         if time.monotonic() > deadline:
             raise GraphError(f"session {sid} did not end within {timeout_s:.0f} s")
         time.sleep(poll_s)
     out.update({k: res[k] for k in ("status", "reason", "frames_received", "frames_expected", "retries")})
+    recorded = recordings(client, sid)
+    if recorded:
+        out["recorded"] = {r: v for r, v in recorded.items() if "error" not in v}
+        failed = {r: v["error"] for r, v in recorded.items() if "error" in v}
+        if failed:
+            out["recording_failed"] = failed
     if maps and res["status"] == "complete":
-        makers = [n["name"] for n in client.request("nodes") if n["type"] == "roughness"]
         expected = set(started["cameras"])
         got: dict = {}
         while set(got) < expected:
-            for m in makers:
-                got.update(client.command(m, "result", {"session": sid})["cameras"])
+            nodes = {n["name"]: n for n in client.request("nodes") if n["type"] == "roughness"}
+            for m in nodes:
+                try:
+                    got.update(client.command(m, "result", {"session": sid})["cameras"])
+                except GraphError:
+                    pass  # restarting: asked again below
             if set(got) >= expected:
+                break
+            lost = [n for name, n in nodes.items() if n["restarts"] > restarts.get(name, 0) and n["ready"]]
+            if lost:  # a new process that never saw the session: those maps will not come
+                how = "; ".join(f"{n['name']} restarted (exit codes {n['exit_codes']})" for n in lost)
+                for cam in expected - set(got):
+                    got[cam] = {"error": f"{how} before making the maps; they are lost (reprocess the session "
+                                         f"from its recording: `lightstage launch replay`)"}
                 break
             if time.monotonic() > deadline:
                 raise GraphError(f"maps of {sorted(expected - set(got))} did not arrive within {timeout_s:.0f} s")
@@ -75,6 +97,34 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
     return out
 
 
+def recordings(client: GraphClient, session: str) -> dict:
+    """What every recorder of the graph, or of a graph attached to it (``bag record``), holds of a session:
+    ``{recorder: {"messages", "file"}}``, or ``{"error"}`` for one that failed or holds none of it."""
+    from tools.launch.registry import running_graphs
+    out = {}
+    graphs = [client] + [GraphClient(info=g) for g in running_graphs()
+                         if g.get("attached_to") == client.info["graph_id"]]
+    for g in graphs:
+        try:
+            nodes = [n for n in g.request("nodes") if n["type"] == "recorder"]
+        except GraphError:
+            continue
+        for n in nodes:
+            name = n["name"] if g is client else f"{n['name']}@{g.info['graph_id']}"
+            try:
+                st = g.command(n["name"], "status", timeout_s=10.0)
+            except GraphError as exc:
+                out[name] = {"error": f"did not answer: {exc}"}
+                continue
+            if st["error"]:
+                out[name] = {"error": st["error"]}
+            elif not st["sessions"].get(session):
+                out[name] = {"error": "holds no message of this session"}
+            else:
+                out[name] = {"messages": st["sessions"][session], "file": st["file"]}
+    return out
+
+
 def run(args) -> int:
     try:
         client = GraphClient(args.graph)
@@ -83,4 +133,5 @@ def run(args) -> int:
     except GraphError as exc:
         return fail(str(exc))
     print(json.dumps(out))
-    return 0 if out.get("status", "complete") == "complete" and not out.get("maps_failed") else 1
+    ok = out.get("status", "complete") == "complete" and not out.get("maps_failed") and not out.get("recording_failed")
+    return 0 if ok else 1

@@ -8,7 +8,7 @@ import time
 
 from tools.client import GraphClient, GraphError
 from tools.launch import LaunchError, assign_endpoints, build, load
-from tools.launch.registry import cleanup_stale
+from tools.launch.registry import RunDirError, cleanup_stale
 from tools.launch.supervisor import Supervisor
 from .common import fail, print_json, resolve_launch_file
 
@@ -55,11 +55,23 @@ def attached_graph(graph_id: str):
 
 def run_graph(graph, graph_id: str | None = None, stop_after_s: float = 0.0) -> int:
     """Wire and supervise ``graph`` until it stops; an attached graph's end stops it too."""
-    cleanup_stale()
     try:
+        cleanup_stale()
         sup = Supervisor(assign_endpoints(graph, graph_id))
+    except RunDirError as exc:
+        return fail(str(exc))
     except FileExistsError:
         return fail(f"a graph with id {graph_id!r} is already running")
+    if graph.attached is not None:  # the attached graph's publishers must let our reliable subscribers in
+        users = {gn.wiring.user: gn.wiring.key for gn in graph.nodes.values()
+                 if any(s.mode == "reliable" and set(s.publishers) & set(graph.external_publishers())
+                        for s in gn.wiring.subscriptions)}
+        try:
+            GraphClient(info={"query": graph.attached.query}).request("admit", users=users)
+        except GraphError as exc:
+            sup.request_stop(f"attach failed: {exc}")
+            sup._shutdown()
+            return fail(f"the graph {graph.attached.graph_id} would not admit this one's subscribers: {exc}")
     try:
         sup.start()
     except Exception as exc:  # noqa: BLE001
