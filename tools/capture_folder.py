@@ -263,7 +263,10 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
             if not ipath.exists():
                 raise ManifestError(f"{where}:{fd.line('file')}: frames[{i}]: image file {fname!r} does not exist in "
                                     f"{folder}")
-            img = read_image(ipath)
+            try:
+                img = read_image(ipath)
+            except ManifestError as exc:
+                raise ManifestError(f"{fwhere}: {exc}") from None
             if first is None:
                 first = (img.shape, img.dtype, fname)
             elif img.shape != first[0]:

@@ -89,6 +89,12 @@ class PlayerNode(NodeLogic):
             self.ctx.publish_raw(topic, payload)
             self.ledger.observe(header)
             self.published += 1
+            fixed = self.ledger.correction(header)
+            if fixed is not None and self.end_topic is not None:
+                self.ctx.log.warning("player.lost_frames", f"session {fixed.session}: {fixed.reason} "
+                                     f"({fixed.steps_done} of {fixed.steps_total} steps)", session=fixed.session)
+                fixed.capture_ns = time.time_ns()
+                self.ctx.publish(self.end_topic, fixed)
             if self.ctx.monotonic() > burst_end:
                 self.ctx.call_later(0.0, self._tick)
                 return

@@ -13,7 +13,7 @@ import numpy as np
 
 from messages.types import Maps, SeparatedFrame, SessionEnd, SessionStart
 from nodes.runtime import NodeLogic, main
-from nodes.runtime.machine import Driver
+from nodes.runtime.machine import Driver, Tick
 from . import collect as co
 from .pipeline import SessionInfo, process, program_and_lut
 from .spec import SPEC
@@ -25,6 +25,7 @@ class RoughnessNode(NodeLogic):
         self.collector = co.Collector(co.CollectConfig(p["start_wait_s"], p["end_grace_s"], p["exit_when_idle_s"],
                                                        int(p["hold_max_mb"] * (1 << 20))))
         self.driver = Driver(self.ctx, self.collector, self._execute)
+        self.driver.feed(Tick())  # arms the idle exit of replays, should nothing ever come
 
     def on_message(self, port, msg, meta):
         if isinstance(msg, SessionStart):

@@ -17,7 +17,8 @@ frames arrive), :class:`Compute` (make and write the maps of one camera),
   collecting what its patterns allow (partial maps, ``missing`` named), or
   an error if it has no ``full``.
 * With ``exit_when_idle_s`` (replays) the node stops once every session it
-  saw is closed and nothing has happened for that long.
+  saw is closed, nothing waits for its start, and nothing has arrived for
+  that long (a replay of a recording with no usable session ends too).
 * Outcomes per session and camera are kept for the ``result`` command.
 """
 
@@ -127,6 +128,11 @@ class Collector:
         return min(times, default=None)
 
     def handle(self, event, now: float) -> list:
+        if self.config.exit_when_idle_s > 0 and not isinstance(event, Tick):
+            self.last_activity = now
+            self.idle_due = now + self.config.exit_when_idle_s
+        elif self.config.exit_when_idle_s > 0 and self.idle_due is None:
+            self.idle_due = now + self.config.exit_when_idle_s  # the first wake-up: nothing has come yet
         if isinstance(event, SessionStarted):
             return self._start(event.start, now)
         if isinstance(event, PatternArrived):
@@ -137,11 +143,13 @@ class Collector:
             end = event.end
             if end.session not in self.sessions:
                 return [self._unknown(m, why) for m, why in self.early.hold(end.session, end, now)]
-            if end.session not in self.closing:
-                start, _ = self.sessions[end.session]
-                pairs = delivered_frames(start, end)
-                expected = {(cam, pat) for cam, pat, _ in pairs
-                            if all((cam, pat, pol) in pairs for pol in start.polarizations)}
+            start, _ = self.sessions[end.session]
+            pairs = delivered_frames(start, end)
+            expected = {(cam, pat) for cam, pat, _ in pairs
+                        if all((cam, pat, pol) in pairs for pol in start.polarizations)}
+            if end.session in self.closing:  # a second end (a replay's correction): a smaller claim wins
+                self.closing[end.session].expected &= expected
+            else:
                 self.closing[end.session] = _Closing(end, expected, now)
             return []
         if isinstance(event, Computed):
@@ -163,7 +171,6 @@ class Collector:
                         {"session": start.session})]
         self.sessions[start.session] = (start, layout)
         self.open_sessions.add(start.session)
-        self.last_activity = now
         out = [PrepareTable(start.session, layout, tuple(start.patterns), start.bit_depth)]
         while len(self.sessions) > MAX_SESSIONS:
             self.sessions.pop(next(iter(self.sessions)))
@@ -212,18 +219,18 @@ class Collector:
         for session in [s for s in self.closing if self._close_at(s) <= now]:
             out += self._close(self.closing.pop(session).end, now)
         if self.idle_due is not None and now >= self.idle_due:
-            self.idle_due = None
             idle = now - self.last_activity
             if not self.open_sessions and not len(self.early) and idle >= self.config.exit_when_idle_s - 1e-3:
+                self.idle_due = None
                 out += [Log("info", "roughness.idle", f"every session done ({self.computed} maps); stopping"),
                         Stop("idle")]
+            else:  # still busy: look again later
+                self.idle_due = now + self.config.exit_when_idle_s
         return out
 
     def _close(self, end: SessionEnd, now: float) -> list:
         self.open_sessions.discard(end.session)
         self.last_activity = now
-        if self.config.exit_when_idle_s > 0:
-            self.idle_due = now + self.config.exit_when_idle_s
         if end.session not in self.sessions:
             return []
         start, _ = self.sessions[end.session]

@@ -51,8 +51,11 @@ class EarlyMessages:
         while len(self) > self.max_messages or (self.bytes > self.max_bytes and len(self) > 0):
             why = (f"more than {self.max_messages} messages" if len(self) > self.max_messages else
                    f"more than {self.max_bytes >> 20} MB") + " wait for their sessions to start"
-            oldest = next(s for s in self.held if self.held[s])
+            oldest = next(iter(self.held))  # no session's list is ever left empty: the first is the oldest
             old = self.held[oldest].pop(0)
+            if not self.held[oldest]:
+                del self.held[oldest]
+                self.due.pop(oldest, None)
             self.bytes -= message_bytes(old)
             evicted.append((old, why))
         return evicted

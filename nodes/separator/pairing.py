@@ -108,7 +108,10 @@ class Pairing:
             start = self.sessions.get(end.session)
             if start is None:  # it overtook its SessionStart too: it waits with the frames
                 return [self._unknown(m, why) for m, why in self.early.hold(end.session, end, now)]
-            if end.session not in self.closing and end.session not in self.closed:
+            if end.session in self.closing:  # a second end (a replay's correction): a smaller claim wins
+                c = self.closing[end.session]
+                c.expected &= delivered_frames(start, end)
+            elif end.session not in self.closed:
                 # the last frames may still be on their way from the cameras
                 self.closing[end.session] = _Closing(end, delivered_frames(start, end), now)
             return []

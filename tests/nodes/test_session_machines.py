@@ -152,7 +152,7 @@ def test_pairing_bounds_what_it_keeps_and_reports_the_rest():
 
 # ---------------------------------------------------------------- collection
 
-C_CFG = dict(start_wait_s=5.0, end_grace_s=1.0, exit_when_idle_s=2.0)
+C_CFG = dict(start_wait_s=5.0, end_grace_s=1.0, exit_when_idle_s=0.0)  # idle exit: its own tests below
 
 
 def sep(pattern, session="s1"):
@@ -200,7 +200,7 @@ C_TABLE = {
     ("closing_without_full", "tick_grace"): ["roughness.missing_patterns", "roughness.no_maps"],
     ("closing_without_full", "tick_late"): ["roughness.missing_patterns", "roughness.no_maps"],
     ("closed", "full"): ["roughness.late_frame"], ("closed", "x"): ["roughness.late_frame"],
-    ("closed", "tick_late"): ["roughness.idle", "Stop"],  # idle for exit_when_idle_s (2 s) after closing
+
     **{(s, "computed_s1"): [] for s in C_STATES},
     **{(s, "end_s1"): [] for s in ("empty", "held", "started", "collecting", "computed", "closed")},
 }
@@ -240,7 +240,7 @@ def test_collector_every_event_in_every_state(state, event_name):
 
 
 def test_collector_results_and_idle_exit():
-    m = co.Collector(co.CollectConfig(**C_CFG))
+    m = co.Collector(co.CollectConfig(**{**C_CFG, "exit_when_idle_s": 2.0}))
     acts, now = run(m, [co.SessionStarted(start()), co.PatternArrived(sep("x")), co.SessionEnded(end()), 1.5])
     assert m.results["s1"]["cam0"] == {"error": "no 'full' pattern: no map can be computed"}
     acts, now = run(m, [co.SessionStarted(start("s2"))], now)  # a new session keeps the node up
@@ -276,3 +276,14 @@ def test_the_separator_waits_for_delivered_frames_and_names_those_that_never_cam
     acts, now = run(m, [1.5], now)
     assert signature(acts) == ["separator.never_arrived"]
     assert "cam0/x/cross" in acts[0].text and "cam0/x/parallel" in acts[0].text
+
+
+def test_collector_idle_exit_without_any_session_and_not_while_frames_wait():
+    m = co.Collector(co.CollectConfig(start_wait_s=5.0, end_grace_s=1.0, exit_when_idle_s=2.0))
+    acts, now = run(m, [co.PatternArrived(sep("full", session="ghost")), 3.0])
+    assert "Stop" not in signature(acts), "a frame still waits for its session's start"
+    acts, now = run(m, [3.0], now)  # the wait is over: reported; nothing else came for 6 s: idle
+    assert signature(acts) == ["roughness.unknown_session", "roughness.idle", "Stop"]
+    m = co.Collector(co.CollectConfig(exit_when_idle_s=2.0))
+    acts, now = run(m, [0.0, 1.0, 1.5])  # nothing ever came: a replay of a recording without a session
+    assert signature(acts) == ["roughness.idle", "Stop"]

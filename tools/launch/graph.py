@@ -18,6 +18,7 @@ import importlib
 import os
 import pkgutil
 import secrets
+import shutil
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +28,9 @@ from nodes.runtime.spec import (SMALL_FRAME_BYTES, UNKNOWN_FRAME_BYTES, NodeSpec
                                 resolve_topic)
 from nodes.runtime.wiring import PubWiring, SubWiring, Wiring
 from .parse import LaunchDescription, LaunchError, NodeDecl
-from .registry import run_base
+from .registry import RunDirError, run_base
+
+IPC_PATH_MAX = 107  # sun_path of a unix socket, less its terminating zero
 
 
 def available_types() -> list[str]:
@@ -233,6 +236,11 @@ def assign_endpoints(graph: Graph, graph_id: str | None = None) -> Graph:
     graph.control = f"ipc://{run_dir}/control"
     graph.query = f"ipc://{run_dir}/query"
     binds = {name: new_endpoints(graph, name) for name in graph.nodes}
+    longest = max([graph.control, graph.query, *(e for b in binds.values() for e in b.values())], key=len)
+    if longest.startswith("ipc://") and len(longest) - len("ipc://") > IPC_PATH_MAX:
+        shutil.rmtree(run_dir, ignore_errors=True)
+        raise RunDirError(f"the run directory {run_base()} is too deep for ipc sockets ({longest[6:]!r} is longer "
+                          f"than {IPC_PATH_MAX} bytes): set LIGHTSTAGE_RUN_DIR to a shorter folder")
     external = graph.external_publishers()
     binds.update({qualified: eps for qualified, (_, eps) in external.items()})
     keys = {name: secrets.token_hex(16) for name in graph.nodes}

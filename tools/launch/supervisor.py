@@ -93,6 +93,7 @@ class Supervisor:
         self.graph_ready = False
         self.ready_at: float | None = None
         self.started = time.time()
+        self._signals = 0  # SIGINT/SIGTERM received while stopping (each skips a shutdown stage)
         self.pending_commands: dict[int, PendingCommand] = {}
         self._ids = itertools.count(1)
         self._pub_id = new_pub_id()
@@ -174,7 +175,6 @@ class Supervisor:
             if self.stopping:
                 self._signals += 1  # impatient: skip the waits, SIGTERM now, SIGKILL on a third signal
             self.request_stop(f"{signal.Signals(signum).name} received")
-        self._signals = 0
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
         poller = zmq.Poller()
@@ -198,7 +198,7 @@ class Supervisor:
             self.stopping = True
             self.stop_reason = reason
         if code is not None:
-            self.exit_code = code
+            self.exit_code = max(self.exit_code, code)  # a failure seen earlier is not forgotten
 
     def _supervise(self) -> None:
         now = time.monotonic()
