@@ -3,6 +3,9 @@
 #   lightstage launch opencv_capture source:=session.mkv            # frames in capture order
 #   lightstage launch opencv_capture source:="frames/*.png" light_backend:=serial serial_port:=/dev/ttyACM0
 # Give the camera's calibration (intrinsics, pose) for meaningful normals.
+# 8-bit data (every UVC webcam) is not linear: without a measured response curve its maps are flagged and
+# never valid. `response_curve:=curve.json` (lightstage calibrate response), `pixel_format:=Y16` for a
+# camera that offers 16-bit raw, or `linearity:=linear` for an 8-bit camera you know to be linear.
 args:
   source: {default: "0", type: str, help: "device index, /dev/video path, video file or image glob"}
   light_backend: {default: sim, type: str, help: "sim, serial or dmx"}
@@ -11,6 +14,9 @@ args:
   width: {default: 640, type: int}
   height: {default: 480, type: int}
   exposure_s: {default: 0.02, type: float, help: "exposure the frames were taken with"}
+  response_curve: {default: "", type: str, help: "response curve of an 8-bit camera"}
+  pixel_format: {default: "", type: str, help: "V4L2 format to ask for: Y16, Y10 (empty: the device's)"}
+  linearity: {default: auto, type: str, help: "auto, linear or nonlinear"}
 nodes:
   - name: lights
     type: light_controller
@@ -28,6 +34,9 @@ nodes:
       width: $(arg width)
       height: $(arg height)
       exposure_s: $(arg exposure_s)
+      response_curve: $(arg response_curve)
+      pixel_format: $(arg pixel_format)
+      linearity: $(arg linearity)
       black_level: 0.0
       radiance_scale: 0.0
   - name: separator

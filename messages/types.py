@@ -20,6 +20,17 @@ from .wire import Message, array_dict_field, array_field, register
 
 POLARIZATIONS = ("cross", "parallel")
 
+#: What a camera knows of its pixel values (``Frame.linearity``): ``linear`` (raw or linear sensor data),
+#: ``linearised`` (a measured response curve was applied), ``nonlinear`` (tone-mapped or gamma-encoded,
+#: no curve: maps from it are flagged, never valid), ``unknown`` (8-bit data of a camera that does not say).
+LINEARITY = ("linear", "linearised", "nonlinear", "unknown")
+
+
+def worse_linearity(*values: str) -> str:
+    """The least trustworthy of several frames' linearity (an unknown word counts as the worst)."""
+    order = ("linear", "linearised", "unknown", "nonlinear")
+    return max(values, key=lambda v: order.index(v) if v in order else len(order)) if values else "linear"
+
 
 @register
 @dataclass
@@ -102,8 +113,39 @@ class Frame(Message):
     forward). ``noise`` holds the camera's noise model: ``e_per_dn``
     (conversion gain at this gain setting) and ``read_noise_dn`` (empty if
     unknown). ``radiance_scale`` is the photometric calibration: DN per second
-    at gain 1 for unit radiance (0 if uncalibrated).
+    at gain 1 for unit radiance (0 if uncalibrated). ``linearity`` says what
+    the pixel values are (:data:`LINEARITY`). A light state photographed at
+    several exposures (an HDR set) gives ``brackets`` frames, ``bracket`` 0
+    to ``brackets - 1``, which the separator merges.
     """
+
+    SCHEMA = "Frame"
+    VERSION = 2
+
+    camera: str
+    pattern: str
+    polarization: str
+    step: int
+    exposure_s: float
+    gain: float
+    black_level: float
+    white_level: float
+    bit_depth: int
+    intrinsics: list[float]
+    pose: list[float]
+    noise: dict[str, float]
+    radiance_scale: float
+    backend: str
+    image: np.ndarray = array_field(dtypes=["u1", "<u2", "<f4"], ndim=[2, 3])
+    linearity: str = "linear"
+    bracket: int = 0
+    brackets: int = 1
+
+
+@register
+@dataclass
+class FrameV1(Message):
+    """Frame version 1 (no linearity, no brackets): decoded from old recordings, upgraded to :class:`Frame`."""
 
     SCHEMA = "Frame"
     VERSION = 1
@@ -123,6 +165,12 @@ class Frame(Message):
     radiance_scale: float
     backend: str
     image: np.ndarray = array_field(dtypes=["u1", "<u2", "<f4"], ndim=[2, 3])
+
+    def upgrade(self) -> Frame:
+        fields = {k: v for k, v in vars(self).items()}
+        # version 1 cameras: the simulator and 16-bit sources were linear; 8-bit ones never said
+        fields["linearity"] = "linear" if self.backend == "sim" or self.bit_depth > 8 else "unknown"
+        return Frame(**fields)
 
 
 @register
@@ -159,8 +207,33 @@ class SeparatedFrame(Message):
     (divided by the camera's radiance_scale) or ``dn_per_s`` (uncalibrated).
     ``saturated`` is 1 where either input photograph was clipped. ``noise``
     carries the sensor model in these units: ``e_per_dn``, ``read_noise_dn``
-    and ``dn_per_unit`` (DN of the raw photographs per unit here).
+    and ``dn_per_unit`` (DN of the raw photographs per unit here). For a
+    merged HDR set, ``exposure_scale`` gives that DN per unit per pixel (the
+    sum over the exposures that were not clipped there). ``linearity`` is the
+    photographs' (:data:`LINEARITY`).
     """
+
+    SCHEMA = "SeparatedFrame"
+    VERSION = 2
+
+    camera: str
+    pattern: str
+    exposure_s: float
+    units: str
+    intrinsics: list[float]
+    pose: list[float]
+    noise: dict[str, float]
+    specular: np.ndarray = array_field(dtypes=["<f4"], ndim=[2, 3])
+    diffuse: np.ndarray = array_field(dtypes=["<f4"], ndim=[2, 3])
+    saturated: np.ndarray = array_field(dtypes=["u1"], ndim=[2])
+    exposure_scale: np.ndarray | None = array_field(dtypes=["<f4"], ndim=[2], optional=True)
+    linearity: str = "linear"
+
+
+@register
+@dataclass
+class SeparatedFrameV1(Message):
+    """SeparatedFrame version 1, upgraded to :class:`SeparatedFrame` when decoded."""
 
     SCHEMA = "SeparatedFrame"
     VERSION = 1
@@ -175,6 +248,9 @@ class SeparatedFrame(Message):
     specular: np.ndarray = array_field(dtypes=["<f4"], ndim=[2, 3])
     diffuse: np.ndarray = array_field(dtypes=["<f4"], ndim=[2, 3])
     saturated: np.ndarray = array_field(dtypes=["u1"], ndim=[2])
+
+    def upgrade(self) -> SeparatedFrame:
+        return SeparatedFrame(**vars(self), linearity="unknown")
 
 
 @register

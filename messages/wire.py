@@ -272,12 +272,16 @@ def encode(topic: str, msg: Message, *, seq: int, source: str, pub_id: int,
            publish_ns: int | None = None) -> list:
     """Serialise ``msg`` completely into the frames of one multipart message.
 
+    Only current versions are sent: a class kept for decoding old messages (it has ``upgrade``) is not.
+
     Returns ``[topic_bytes, header_bytes, *arrays]``; arrays are the caller's
     buffers (no copy) and must not be modified until sent.
     """
     cls = type(msg)
     if _REGISTRIES[getattr(cls, "REGISTRY", "data")].get(cls.SCHEMA, {}).get(cls.VERSION) is not cls:
         raise EncodeError(f"{cls.__name__} is not a registered message class")
+    if hasattr(cls, "upgrade"):
+        raise EncodeError(f"{cls.__name__} is {cls.SCHEMA} version {cls.VERSION}, kept for decoding only")
     body: dict[str, Any] = {}
     descs: list[dict[str, Any]] = []
     arrays: list[np.ndarray] = []
@@ -485,6 +489,8 @@ def decode(frames: Sequence, *, registry: str = "data") -> tuple[Message, Meta]:
         if f.kind == "array" and values[f.name] is None and not f.optional:
             raise DecodeError(f.name, "required array buffer missing")
     msg = cls(session=header["session"], capture_ns=header["capture_ns"], **values)
+    while hasattr(msg, "upgrade"):  # an older version: decoders see the current class
+        msg = msg.upgrade()
     meta = Meta(topic=topic, schema=cls.SCHEMA, version=cls.VERSION, seq=header["seq"],
                 publish_ns=header["publish_ns"], source=header["source"], pub_id=header["pub_id"],
                 nbytes=nbytes)

@@ -105,18 +105,6 @@ def read_image(path: Path) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def looks_gamma_encoded(img: np.ndarray) -> bool:
-    """Heuristic: 8-bit data as bright as an sRGB photo (the median lit pixel above mid-grey).
-
-    Linear light-stage photographs exposed to keep highlights are dark in the
-    mid-tones; their sRGB encodings are not (0.39 linear becomes 168 of 255).
-    """
-    if img.dtype != np.uint8:
-        return False
-    v = img[img > 0]
-    return v.size > 0 and float(np.median(v)) > 128
-
-
 MANIFEST_KEYS = ("format", "session", "camera", "layout", "layout_hash", "pattern_set", "patterns", "bit_depth",
                  "calibration", "camera_model", "defaults", "scene", "frames")
 FRAME_KEYS = ("file", "pattern", "polarization", *FRAME_FIELDS)
@@ -158,6 +146,8 @@ def _intrinsics(d, key: str) -> np.ndarray:
 def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
     """Read and check a capture folder (see module docstring); every problem is a ManifestError naming it."""
     from messages.document import DocumentError, load as load_doc
+    from nodes.camera.linearity import assess
+    from nodes.camera.response import ResponseCurve, ResponseError
     from messages.layouts import LayoutError, layout_from_spec
     from messages.names import UnsafeName, check_session_id, inside, path_component
     from messages.patterns import CATALOG, PatternError, pattern_set
@@ -227,6 +217,15 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
                 noise[key] = v
         noise_doc.finish()
         size = (cam.take("width", int, default=None, minimum=1), cam.take("height", int, default=None, minimum=1))
+        declared = cam.take("linearity", str, default="auto", choices=("auto", "linear", "nonlinear"))
+        response = None
+        if "response_curve" in cam:
+            name = cam.take("response_curve", str)
+            try:
+                response = ResponseCurve.load(inside(folder, name))
+            except (ResponseError, UnsafeName) as exc:
+                raise ManifestError(f"{where}:{cam.line('response_curve')}: camera_model.response_curve: {exc}") \
+                    from None
         cam.finish()
         defaults_doc = doc.sub("defaults", default_empty=True)
         defaults = _exposure_fields(defaults_doc, {"gain": 1.0, "black_level": 0.0})
@@ -282,11 +281,18 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
             if img.dtype.kind == "u" and values["white_level"] > np.iinfo(img.dtype).max:
                 raise ManifestError(f"{fwhere}: white_level {values['white_level']:g} is above what a {img.dtype} "
                                     f"image can hold ({np.iinfo(img.dtype).max})")
-            if img.dtype == np.uint8:
-                msg = f"{fname}: 8-bit image; ratios of gradient photographs need linear, high bit depth data"
-                if looks_gamma_encoded(img):
-                    msg += " (and it looks gamma-encoded: linearise it first)"
-                out.warnings.append(msg)
+            bit_depth = 16 if img.dtype == np.uint16 else 8 if img.dtype == np.uint8 else 32
+            frame_linearity = "linear" if img.dtype != np.uint8 else "nonlinear"  # 8-bit: nobody vouches for it
+            if declared != "auto":
+                frame_linearity = declared
+            if response is not None and img.dtype == np.uint8:
+                img = response.apply(img)
+                values.update(black_level=0.0, white_level=response.white)
+                noise = noise or response.noise_model()
+                frame_linearity = "linearised"
+            frame_linearity, findings = assess(img, frame_linearity)
+            if findings:
+                out.warnings.append(f"{fname}: {'; '.join(findings)}")
             if img.dtype.kind == "f" and not np.isfinite(img).all():
                 raise ManifestError(f"{fwhere}: the image holds NaN or infinite values")
             sat = int(np.sum(np.any(img >= values["white_level"], axis=-1) if img.ndim == 3 else
@@ -296,9 +302,10 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
             out.frames.append(Frame(camera=camera, pattern=pattern, polarization=pol, step=i,
                                     exposure_s=values["exposure_s"], gain=values["gain"],
                                     black_level=values["black_level"], white_level=values["white_level"],
-                                    bit_depth=16 if img.dtype == np.uint16 else 8 if img.dtype == np.uint8 else 32,
+                                    bit_depth=bit_depth,
                                     intrinsics=K.ravel().tolist(), pose=pose.ravel().tolist(), noise=noise,
-                                    radiance_scale=radiance_scale, backend="folder", image=img, session=session))
+                                    radiance_scale=radiance_scale, backend="folder", image=img, session=session,
+                                    linearity=frame_linearity))
             out.files.append(fname)
             if progress:
                 progress(i + 1, len(frame_docs))

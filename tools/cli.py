@@ -15,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-VERBS = ["launch", "node", "topic", "capture", "bag", "process", "render", "report", "demo"]
+VERBS = ["launch", "node", "topic", "capture", "bag", "process", "render", "report", "calibrate", "demo"]
 
 
 def build_parser() -> argparse.ArgumentParser:

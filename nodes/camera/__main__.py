@@ -4,6 +4,13 @@ Subscribes ``session`` (SessionStart) and ``state`` (LightState); publishes
 ``frames`` (Frame) and ``notices`` (FrameNotice: ready or not for each
 session, then ok or error for each state it captures for).
 
+For each light state it takes one photograph, or an exposure set (HDR:
+``exposures`` given, or ``auto_exposure``), publishes every photograph as a
+Frame (``bracket`` i of ``brackets``), then one FrameNotice. Frames of 8-bit
+cameras with a ``response_curve`` are linearised (float32). The first frame
+of every session is checked for linearity (``linearity.py``); the verdict,
+logged, is stamped on every frame of the session so the maps can say it.
+
 A camera that falls behind (a slow session preparation, a long exposure)
 finds light states queued that the lights have since left: the light
 controller re-announces a step it timed out on, and moves on as soon as one
@@ -18,10 +25,15 @@ from __future__ import annotations
 import time
 from collections import deque
 
+import numpy as np
+
 from messages.geometry import flat
 from messages.types import Frame, FrameNotice, LightState, SessionStart
 from nodes.runtime import NodeLogic, main
-from .backends import BACKENDS, CameraUnavailable, CaptureFailed
+from .backends import BACKENDS, CameraUnavailable, CaptureFailed, Shot
+from .exposure import next_exposure
+from .linearity import assess
+from .response import ResponseCurve, ResponseError
 from .spec import SPEC
 
 
@@ -37,9 +49,21 @@ class CameraNode(NodeLogic):
         self.session = ""  # the session prepared last
         self.delivered_step = -1  # the highest step of it delivered
         self.earlier_sessions: deque[str] = deque(maxlen=64)
+        self.black_level = self.params["black_level"]
+        self.linearity: str | None = None  # this session's verdict, from its first frame
+        self.response = None
+        if self.params["response_curve"]:
+            try:
+                self.response = ResponseCurve.load(self.params["response_curve"])
+            except ResponseError as exc:
+                self.error = f"response curve: {exc}"
+                self.ctx.log.error("camera.unavailable", self.error)
+                return
         self._open()
 
     def _open(self) -> bool:
+        if self.error.startswith("response curve"):
+            return False
         t0 = time.monotonic()
         try:
             info = self.backend.open()
@@ -49,7 +73,11 @@ class CameraNode(NodeLogic):
                                backend=self.backend.name)
             return False
         self.available, self.error = True, ""
+        self.K, self.pose = self.backend.geometry()  # the open camera may say its image size
         self.ctx.log.info("camera.ready", f"{self.backend.name} camera open", **{k: str(v) for k, v in info.items()})
+        if self.params["backend"] == "depthai" and self.params["depthai_output"] == "isp" and self.response is None:
+            self.ctx.log.warning("camera.nonlinear", "depthai_output: isp publishes the OAK's tone-mapped 8-bit "
+                                 "output: its maps are flagged nonlinear (use raw, or give a response_curve)")
         return True
 
     def on_message(self, port, msg, meta):
@@ -73,10 +101,16 @@ class CameraNode(NodeLogic):
     def _prepare(self, start: SessionStart) -> None:
         """Get ready for a session and tell the light controller (FrameNotice step READY)."""
         detail = ""
+        self.linearity = None
         if self.available:
             t0 = time.monotonic()
             try:
                 self.backend.begin_session(start)
+                if self.params["black_level"] < 0:  # the lights are off until every camera is ready
+                    dark = self.backend.dark_frame()
+                    self.black_level = float(np.median(dark))
+                    self.ctx.log.info("camera.black_level", f"black level {self.black_level:g} DN from a dark frame",
+                                      session=start.session, black_level=self.black_level)
                 self.ctx.log.info("camera.session", f"prepared for session {start.session} in "
                                   f"{time.monotonic() - t0:.2f} s", session=start.session)
             except (CaptureFailed, CameraUnavailable, ValueError, KeyError) as exc:
@@ -96,33 +130,82 @@ class CameraNode(NodeLogic):
             return f"step {self.delivered_step} is delivered already"
         return ""
 
+    def _shots(self, state: LightState, latch_mono: float) -> list[Shot]:
+        """The photographs of one light state: one, a fixed exposure set, or an automatic one."""
+        p = self.params
+        if p["exposures"]:
+            return [self._shot(state, latch_mono, float(t), i) for i, t in enumerate(p["exposures"])]
+        shots = [self._shot(state, latch_mono, None, 0)]
+        while p["auto_exposure"]:
+            s0 = shots[0]
+            t = next_exposure([(s.exposure_s, s.image) for s in shots], black=s0.black_level, white=s0.white_level,
+                              e_per_dn=s0.noise.get("e_per_dn", 0.0), read_noise_dn=s0.noise.get("read_noise_dn", 0.0),
+                              ratio=p["bracket_ratio"], max_brackets=p["max_brackets"])
+            if t is None:
+                break
+            shots.append(self._shot(state, latch_mono, t, len(shots)))
+        return shots
+
+    def _shot(self, state, latch_mono: float, exposure_s, bracket: int) -> Shot:
+        shot = self.backend.capture(state, latch_mono, exposure_s, bracket)
+        if self.params["mono"] and shot.image.ndim == 3:
+            dtype = shot.image.dtype
+            grey = shot.image.mean(axis=2)
+            shot.image = np.rint(grey).astype(dtype) if dtype.kind == "u" else grey.astype(dtype)
+        if self.params["black_level"] < 0:  # measured on a dark frame as this backend delivers it (binned too)
+            shot.black_level = self.black_level
+        if self.params["linearity"] != "auto":
+            shot.linearity = self.params["linearity"]
+        if self.response is not None and shot.image.dtype == np.uint8:
+            shot.image = self.response.apply(shot.image)
+            shot.black_level, shot.white_level = 0.0, self.response.white
+            shot.noise = shot.noise or self.response.noise_model()  # rounding to 8 bits, in linear units
+            shot.linearity = "linearised"
+        return shot
+
+    def _check(self, shot: Shot, session: str) -> str:
+        """This session's linearity verdict, decided on its first frame."""
+        if self.linearity is None:
+            self.linearity, findings = assess(shot.image, shot.linearity)
+            level = "warning" if self.linearity in ("nonlinear", "unknown") or findings else "info"
+            self.ctx.log.log(level, "camera.linearity", f"session {session}: {self.linearity}"
+                             + (f": {'; '.join(findings)}" if findings else ""), session=session,
+                             linearity=self.linearity, findings=findings)
+        return self.linearity
+
     def _capture(self, state: LightState):
         # The latch stamp is wall-clock; frame timestamps are on the monotonic clock.
         latch_mono = time.monotonic() - (time.time_ns() - state.capture_ns) / 1e9
         try:
             if not self.available:
                 raise CameraUnavailable(self.error or "camera not open")
-            shot = self.backend.capture(state, latch_mono)
+            shots = self._shots(state, latch_mono)
         except (CaptureFailed, CameraUnavailable) as exc:
             self.failures += 1
+            if isinstance(exc, CameraUnavailable):
+                self.available, self.error = False, str(exc)
             self.ctx.log.error("camera.capture_failed", str(exc), step=state.step, pattern=state.pattern,
                                session=state.session)
             self.ctx.publish("notices", FrameNotice(camera=self.ctx.name, step=state.step, pattern=state.pattern,
                                                     polarization=state.polarization, status="error", detail=str(exc),
                                                     frame_seq=-1, session=state.session, capture_ns=time.time_ns()))
             return
-        seq = self.ctx.publish("frames", Frame(
-            camera=self.ctx.name, pattern=state.pattern, polarization=state.polarization, step=state.step,
-            exposure_s=shot.exposure_s, gain=shot.gain, black_level=shot.black_level, white_level=shot.white_level,
-            bit_depth=shot.bit_depth, intrinsics=flat(self.K), pose=flat(self.pose), noise=shot.noise,
-            radiance_scale=shot.radiance_scale, backend=self.backend.name, image=shot.image, session=state.session,
-            capture_ns=shot.capture_ns))
-        self.frames_sent += 1
+        linearity = self._check(shots[0], state.session)
+        seq = -1
+        for i, shot in enumerate(shots):
+            seq = self.ctx.publish("frames", Frame(
+                camera=self.ctx.name, pattern=state.pattern, polarization=state.polarization, step=state.step,
+                exposure_s=shot.exposure_s, gain=shot.gain, black_level=shot.black_level,
+                white_level=shot.white_level, bit_depth=shot.bit_depth, intrinsics=flat(self.K), pose=flat(self.pose),
+                noise=shot.noise, radiance_scale=shot.radiance_scale, backend=self.backend.name, image=shot.image,
+                linearity=linearity, bracket=i, brackets=len(shots), session=state.session,
+                capture_ns=shot.capture_ns))
+            self.frames_sent += 1
         if state.session == self.session:
             self.delivered_step = max(self.delivered_step, state.step)
         self.ctx.publish("notices", FrameNotice(camera=self.ctx.name, step=state.step, pattern=state.pattern,
                                                 polarization=state.polarization, status="ok", detail="",
-                                                frame_seq=seq, session=state.session, capture_ns=shot.capture_ns))
+                                                frame_seq=seq, session=state.session, capture_ns=shots[0].capture_ns))
 
     def on_stop(self):
         if hasattr(self, "backend"):
@@ -131,7 +214,7 @@ class CameraNode(NodeLogic):
     def stats_extra(self):
         return {"frames_sent": getattr(self, "frames_sent", 0), "failures": getattr(self, "failures", 0),
                 "stale_states": getattr(self, "stale_states", 0),
-                "available": getattr(self, "available", False)}
+                "available": getattr(self, "available", False), "linearity": getattr(self, "linearity", None) or ""}
 
 
 if __name__ == "__main__":

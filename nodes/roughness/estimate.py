@@ -45,6 +45,7 @@ FLAGS = {
     "inconsistent": 16,  # first and second moments disagree with any symmetric lobe
     "grazing": 32,  # view angle beyond 75 deg: the table and the normal are unreliable
     "out_of_table": 64,  # sigma outside what the table inverts (very rough)
+    "nonlinear": 128,  # the photographs were not linear (tone-mapped, gamma): no ratio of them means anything
 }
 GRAZING_DEG = 75.0
 
@@ -84,6 +85,10 @@ class Capture:
     pose: np.ndarray
     saturated: np.ndarray | None = None
     noise: dict | None = None
+    #: HDR merges: DN per unit per pixel (h, w), which replaces ``noise["dn_per_unit"]``
+    scale_map: np.ndarray | None = None
+    #: the photographs' linearity (messages.types.LINEARITY); ``nonlinear`` flags every pixel
+    linearity: str = "linear"
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -194,10 +199,13 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
     _flag(flags, no_signal, "no_signal")
     if cap.saturated is not None:
         _flag(flags, cap.saturated[rows], "saturated")
+    if cap.linearity == "nonlinear":
+        flags |= np.uint8(FLAGS["nonlinear"])
     low = ~(s_full > 0) & ~no_signal
     noise_rel = None
     if cap.noise and cap.noise.get("dn_per_unit", 0) > 0:
-        noise_rel = _specular_noise(cap.noise, s_full, mD["1"])
+        noise = cap.noise if cap.scale_map is None else dict(cap.noise, dn_per_unit=cap.scale_map[rows])
+        noise_rel = _specular_noise(noise, s_full, mD["1"])
         low |= noise_rel > 0.1  # SNR of S[full] below 10
     _flag(flags, low, "low_signal")
     i_full = int(np.flatnonzero(decode[0])[0])  # moment "1" is a multiple of the 'full' photograph
@@ -265,7 +273,7 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
 
 #: Confidence factors of the soft flags; the hard ones set confidence to 0.
 SOFT_FLAGS = {"low_signal": 0.3, "below_resolution": 0.2, "inconsistent": 0.2, "grazing": 0.3, "out_of_table": 0.2}
-HARD_FLAGS = np.uint8(FLAGS["saturated"] | FLAGS["no_signal"])
+HARD_FLAGS = np.uint8(FLAGS["saturated"] | FLAGS["no_signal"] | FLAGS["nonlinear"])
 
 
 def _specular_noise(noise: dict, s_full: np.ndarray, d_full: np.ndarray) -> np.ndarray:
@@ -275,7 +283,7 @@ def _specular_noise(noise: dict, s_full: np.ndarray, d_full: np.ndarray) -> np.n
     the sum of the two photographs' variances, each signal / (e/DN) (shot noise,
     when the conversion gain is known) + read^2 + quantisation^2.
     """
-    k = noise["dn_per_unit"]
+    k = noise["dn_per_unit"]  # a number, or (HDR merges) one per pixel
     e = noise.get("e_per_dn", 0.0)
     floor = 2 * (noise.get("read_noise_dn", 0.0) ** 2 + noise.get("quantization_dn", 0.0) ** 2)
     var_dn = np.full_like(s_full, floor)

@@ -11,6 +11,7 @@ import numpy as np
 
 from messages.layouts import Layout
 from messages.names import check_session_id, inside, path_component
+from messages.types import worse_linearity
 from messages.patterns import compile_program
 from .estimate import Capture, MapsResult, estimate_maps
 from .lut import LUT_VERSION, get_lut
@@ -56,9 +57,21 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     for f in frames.values():
         if f.saturated is not None:
             sat = f.saturated.astype(bool) if sat is None else (sat | f.saturated.astype(bool))
+    linearity = worse_linearity(*[getattr(f, "linearity", "linear") for f in frames.values()])
+    full = frames.get("full")
+    scale_map = getattr(full, "exposure_scale", None) if full is not None else None
     cap = Capture({p: f.specular for p, f in frames.items()}, {p: f.diffuse for p, f in frames.items()}, info.K,
-                  info.pose, saturated=sat, noise=info.noise or None)
+                  info.pose, saturated=sat, noise=info.noise or None, scale_map=scale_map, linearity=linearity)
     result = estimate_maps(cap, program, lut, workers=workers, min_confidence=min_confidence)
+    warnings = []
+    if linearity == "nonlinear":
+        warnings.append("the photographs are not linear (tone-mapped or gamma-encoded, no response curve): every "
+                        "pixel is flagged nonlinear and none is valid")
+    elif linearity == "unknown":
+        warnings.append("8-bit photographs of a camera that does not say they are linear: check the maps, or "
+                        "measure a response curve")
+    if "valid" in result.maps and not result.maps["valid"].any():
+        warnings.append("no pixel is valid (see the flags map for why)")
     sidecar = {"format": "lightstage-maps/1", "session": info.session, "camera": info.camera,
                "layout_hash": info.layout.hash, "layout_name": info.layout.name, "lights": info.layout.n,
                "layout": info.layout.to_dict(),
@@ -67,7 +80,9 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
                "complete": result.complete, "missing_patterns": result.missing, "omitted_maps": result.omitted,
                "labels": result.labels, "intrinsics": np.asarray(info.K).ravel().tolist(),
                "pose": np.asarray(info.pose).ravel().tolist(), "saturated_pixels": int(sat.sum()) if sat is not None
-               else 0, "estimate_s": round(time.monotonic() - t0, 3), "software": _version(), **info.extra}
+               else 0, "estimate_s": round(time.monotonic() - t0, 3), "software": _version(),
+               "photometry": {"linearity": linearity, "hdr": scale_map is not None}, **info.extra}
+    sidecar["warnings"] = list(sidecar.get("warnings", [])) + warnings
     if out_root is not None:
         folder = inside(out_root, check_session_id(info.session), path_component(info.camera, "camera name"))
         sidecar = write_maps(folder, result.maps, sidecar)

@@ -57,7 +57,7 @@ class Gate:
     def _serve(self) -> None:
         while not self._stop.is_set():
             try:
-                if not self._sock.poll(200):
+                if not self._sock.poll(50):
                     continue
                 frames = self._sock.recv_multipart()
             except zmq.ZMQError:

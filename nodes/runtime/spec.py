@@ -44,7 +44,10 @@ class Param:
         if self.type == "float" and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if (self.type != "bool" and isinstance(value, bool)) or not isinstance(value, want):
-            raise ParamError(f"parameter {name!r} expects {self.type}, got {type(value).__name__} {value!r}")
+            hint = ""
+            if self.type == "float" and isinstance(value, str) and _looks_like_a_number(value):
+                hint = " (YAML reads 2.0e6 as text: write 2.0e+6 or 2000000.0)"
+            raise ParamError(f"parameter {name!r} expects {self.type}, got {type(value).__name__} {value!r}{hint}")
         if not _finite(value):
             raise ParamError(f"parameter {name!r} must hold finite numbers, got {value!r}")
         if self.choices is not None and value not in self.choices:
@@ -146,6 +149,14 @@ class NodeSpec:
         for name, p in declared.items():
             out[name] = p.check(name, given[name]) if name in given else p.default
         return out
+
+
+def _looks_like_a_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
 
 
 def _finite(value) -> bool:

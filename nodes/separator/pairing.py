@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart, delivered_frames
 from nodes.runtime.machine import Log, Tick
 from nodes.runtime.sessions import EarlyMessages
-from .separate import PairError, separate
+from .hdr import MergeError
+from .separate import PairError, separate_sets
 
 MAX_SESSIONS = 8  # sessions whose calibration is kept
 SETTLE_S = 1.0  # after the last expected frame: room for frames of a step some cameras delivered
@@ -76,7 +77,8 @@ class _Closing:
 class Pairing:
     config: PairingConfig
     sessions: dict[str, SessionStart] = field(default_factory=dict)
-    pending: dict[tuple, Frame] = field(default_factory=dict)  # (session, camera, pattern, polarization) -> frame
+    #: (session, camera, pattern, polarization) -> {bracket: frame}: one frame, or the exposures of an HDR set
+    pending: dict[tuple, dict[int, Frame]] = field(default_factory=dict)
     arrived: dict[str, set] = field(default_factory=dict)  # session -> (camera, pattern, polarization) taken
     closing: dict[str, _Closing] = field(default_factory=dict)  # sessions whose end arrived
     closed: dict[str, None] = field(default_factory=dict)  # the latest closed sessions, oldest first
@@ -162,41 +164,48 @@ class Pairing:
             return [Log("error", "separator.bad_frame", f"frame {f.camera}/{f.pattern} step {f.step} has polarization "
                         f"{f.polarization!r}", {"camera": f.camera, "session": f.session})]
         out = []
-        self.arrived.setdefault(f.session, set()).add((f.camera, f.pattern, f.polarization))
         if f.session in self.closing:
             self.closing[f.session].last = now
         key = (f.session, f.camera, f.pattern, f.polarization)
-        if key in self.pending:
+        held = self.pending.get(key)
+        if held is not None and (f.bracket in held or f.bracket == 0 or _brackets(held) != f.brackets
+                                 or len(held) == _brackets(held)):
+            # a retried step photographs its set again: the newer one wins
             self.counts["duplicates"] += 1
             out.append(Log("warning", "separator.duplicate", f"second {f.polarization} frame for {f.camera}/"
                            f"{f.pattern} (step {f.step}); keeping the newer", {"camera": f.camera, "session": f.session}))
-        self.pending[key] = f
+            held = None
+        held = self.pending[key] = {**(held or {}), f.bracket: f}
+        if len(held) == f.brackets:
+            self.arrived.setdefault(f.session, set()).add((f.camera, f.pattern, f.polarization))
         other = (f.session, f.camera, f.pattern, "parallel" if f.polarization == "cross" else "cross")
-        if other not in self.pending:
+        if not (_complete(held) and _complete(self.pending.get(other))):
             return out + self._limit(f.session)
-        cross = self.pending.pop(key if f.polarization == "cross" else other)
-        parallel = self.pending.pop(other if f.polarization == "cross" else key)
+        cross = _ordered(self.pending.pop(key if f.polarization == "cross" else other))
+        parallel = _ordered(self.pending.pop(other if f.polarization == "cross" else key))
         cal = start.calibration
         try:
-            sep = separate(cross, parallel, specular_leak=float(cal.get("specular_leak", 0.0)),
-                           diffuse_leak=float(cal.get("diffuse_leak", 0.0)), exposure_rtol=self.config.exposure_rtol)
-        except PairError as exc:
+            sep = separate_sets(cross, parallel, specular_leak=float(cal.get("specular_leak", 0.0)),
+                                diffuse_leak=float(cal.get("diffuse_leak", 0.0)),
+                                exposure_rtol=self.config.exposure_rtol)
+        except (PairError, MergeError) as exc:
             self.counts["errors"] += 1
             return out + [Log("error", "separator.mismatch", str(exc), {"camera": f.camera, "session": f.session,
                                                                        "pattern": f.pattern,
-                                                                       "steps": [cross.step, parallel.step]})]
+                                                                       "steps": [cross[0].step, parallel[0].step]})]
         self.counts["pairs"] += 1
         return out + [PublishSeparated(SeparatedFrame(
-            camera=f.camera, pattern=f.pattern, exposure_s=cross.exposure_s, units=sep.units,
-            intrinsics=list(cross.intrinsics), pose=list(cross.pose), noise=sep.noise, specular=sep.specular,
-            diffuse=sep.diffuse, saturated=sep.saturated, session=f.session,
-            capture_ns=min(cross.capture_ns, parallel.capture_ns)))]
+            camera=f.camera, pattern=f.pattern, exposure_s=cross[-1].exposure_s, units=sep.units,
+            intrinsics=list(cross[0].intrinsics), pose=list(cross[0].pose), noise=sep.noise, specular=sep.specular,
+            diffuse=sep.diffuse, saturated=sep.saturated, exposure_scale=sep.exposure_scale,
+            linearity=sep.linearity, session=f.session,
+            capture_ns=min(cross[0].capture_ns, parallel[0].capture_ns)))]
 
     def _limit(self, session: str) -> list:
         keys = [k for k in self.pending if k[0] == session]
         out = []
         while len(keys) > self.config.max_pending:
-            f = self.pending.pop(keys.pop(0))
+            f = _ordered(self.pending.pop(keys.pop(0)))[0]
             self.counts["unpaired"] += 1
             out.append(Log("error", "separator.unpaired", f"dropping unpaired {f.polarization} frame {f.camera}/"
                            f"{f.pattern} (step {f.step}): too many pending", {"camera": f.camera, "session": session}))
@@ -217,9 +226,21 @@ class Pairing:
                            f"{', '.join('/'.join(k) for k in never[:8])}{' ...' if len(never) > 8 else ''}",
                            {"session": session, "frames": ["/".join(k) for k in never]}))
         for k in [k for k in self.pending if k[0] == session]:
-            f = self.pending.pop(k)
+            f = _ordered(self.pending.pop(k))[0]
             self.counts["unpaired"] += 1
             out.append(Log("error", "separator.unpaired", f"{why}: {f.polarization} frame {f.camera}/{f.pattern} "
                            f"(step {f.step}) has no partner", {"camera": f.camera, "session": session,
                                                               "pattern": f.pattern}))
         return out
+
+
+def _brackets(held: dict) -> int:
+    return next(iter(held.values())).brackets
+
+
+def _complete(held: dict | None) -> bool:
+    return bool(held) and len(held) == _brackets(held)
+
+
+def _ordered(held: dict) -> list:
+    return [held[b] for b in sorted(held)]

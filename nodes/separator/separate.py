@@ -8,6 +8,9 @@ pair is  S_m = (1 - e) S + d D,  D_m = 2 e S + D,  which is inverted exactly:
     S = (S_m - d D_m) / det,   D = ((1 - e) D_m - 2 e S_m) / det,   det = 1 - e - 2 e d.
 
 S stays signed: clamping before the moments are formed biases every ratio.
+
+A light state photographed at several exposures is first merged into one
+linear image per polarization (``hdr.py``); :func:`separate_sets` does both.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from messages.types import worse_linearity
 
 
 class PairError(ValueError):
@@ -32,6 +37,8 @@ class Separated:
     units: str = "dn_per_s"
     dn_per_unit: float = 1.0
     noise: dict = field(default_factory=dict)  # the sensor model in these units (see SeparatedFrame.noise)
+    exposure_scale: np.ndarray | None = None  # HDR merges: DN per unit per pixel (see SeparatedFrame)
+    linearity: str = "linear"
 
 
 def linear(frame) -> tuple[np.ndarray, float]:
@@ -62,6 +69,54 @@ def separate(cross, parallel, *, specular_leak: float = 0.0, diffuse_leak: float
     check_pair(cross, parallel, exposure_rtol=exposure_rtol)
     c, scale = linear(cross)
     p, _ = linear(parallel)
+    sat = (cross.image >= cross.white_level) | (parallel.image >= parallel.white_level)
+    if sat.ndim == 3:
+        sat = sat.any(axis=2)
+    out = separate_linear(c, p, sat, specular_leak=specular_leak, diffuse_leak=diffuse_leak)
+    out.units = "radiance" if cross.radiance_scale > 0 else "dn_per_s"
+    # the sensor model in the separated units; integer pixels add their quantisation step
+    out.noise = dict(cross.noise, dn_per_unit=scale)
+    if cross.image.dtype.kind == "u":
+        out.noise["quantization_dn"] = 12 ** -0.5
+    out.dn_per_unit = scale
+    out.linearity = worse_linearity(cross.linearity, parallel.linearity)
+    return out
+
+
+def separate_sets(cross: list, parallel: list, *, specular_leak: float = 0.0, diffuse_leak: float = 0.0,
+                  exposure_rtol: float = 1e-6) -> Separated:
+    """Separate the photographs of one pattern: one Frame per polarization, or an HDR set of each."""
+    if len(cross) == 1 and len(parallel) == 1:
+        return separate(cross[0], parallel[0], specular_leak=specular_leak, diffuse_leak=diffuse_leak,
+                        exposure_rtol=exposure_rtol)
+    from .hdr import merge_brackets
+    c0, p0 = cross[0], parallel[0]
+    name = f"{c0.camera}/{c0.pattern} (session {c0.session})"
+    if c0.session != p0.session:
+        raise PairError(f"{name}: cross is from session {c0.session}, parallel from {p0.session}")
+    if (c0.radiance_scale > 0) != (p0.radiance_scale > 0):
+        raise PairError(f"{name}: one set is radiometrically calibrated, the other is not")
+    mc, mp = merge_brackets(cross), merge_brackets(parallel)
+    if mc.image.shape != mp.image.shape:
+        raise PairError(f"{name}: cross is {mc.image.shape}, parallel {mp.image.shape}")
+    out = separate_linear(mc.image, mp.image, mc.saturated | mp.saturated, specular_leak=specular_leak,
+                          diffuse_leak=diffuse_leak)
+    out.units = "radiance" if c0.radiance_scale > 0 else "dn_per_s"
+    scale = np.minimum(mc.scale, mp.scale)  # S = P - C carries the noise of the noisier of the two
+    from .hdr import bracket_scale
+    longest = max(bracket_scale(f) for f in cross)
+    out.noise = dict(c0.noise, dn_per_unit=longest)
+    if c0.image.dtype.kind == "u":
+        out.noise["quantization_dn"] = 12 ** -0.5
+    out.dn_per_unit = longest
+    out.exposure_scale = scale
+    out.linearity = worse_linearity(*[f.linearity for f in (*cross, *parallel)])
+    return out
+
+
+def separate_linear(c: np.ndarray, p: np.ndarray, saturated: np.ndarray, *, specular_leak: float = 0.0,
+                    diffuse_leak: float = 0.0) -> Separated:
+    """S and D from linear cross and parallel images (float32, consumed: the result may reuse them)."""
     s_m = p
     s_m -= c  # in place: p is ours (a converted copy)
     d_m = c
@@ -73,12 +128,4 @@ def separate(cross, parallel, *, specular_leak: float = 0.0, diffuse_leak: float
         diff = (np.float32(1 - e) * d_m - np.float32(2 * e) * s_m) * np.float32(1 / det)
     else:
         spec, diff = s_m, d_m
-    sat = (cross.image >= cross.white_level) | (parallel.image >= parallel.white_level)
-    if sat.ndim == 3:
-        sat = sat.any(axis=2)
-    units = "radiance" if cross.radiance_scale > 0 else "dn_per_s"
-    # the sensor model in the separated units; integer pixels add their quantisation step
-    noise = dict(cross.noise, dn_per_unit=scale)
-    if cross.image.dtype.kind == "u":
-        noise["quantization_dn"] = 12 ** -0.5
-    return Separated(spec, diff, sat.astype(np.uint8), units, scale, noise)
+    return Separated(spec, diff, saturated.astype(np.uint8))

@@ -87,7 +87,7 @@ def test_backend_swap_to_opencv_on_a_video_file(launch, tmp_path):
     out = tmp_path / "maps"
     la = launch(LAUNCH / "sim_capture.yaml", f"output_dir:={out}", "resolution:=128",
                 "cam0.backend:=opencv", f"cam0.source:={video}", "cam0.radiance_scale:=8000.0",
-                "cam0.black_level:=0.0")
+                "cam0.black_level:=0.0", "cam0.linearity:=linear")  # a linear 8-bit video: said so
     client = la.wait_ready(60)
     res = capture(client, maps=True, timeout_s=120)
     assert res["status"] == "complete"

@@ -60,8 +60,9 @@ def m_unknown_schema(frames, rng):
 
 
 def m_bad_version(frames, rng):
+    from messages.wire import registered_schemas
     h = _header(frames)
-    h["version"] = int(rng.integers(2, 1000))
+    h["version"] = max(registered_schemas()[h["schema"]]) + int(rng.integers(1, 1000))  # one no decoder knows
     return _with_header(frames, h)
 
 

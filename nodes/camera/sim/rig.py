@@ -85,9 +85,21 @@ class SimRig:
                                     diffuse_leak=self.sensor.diffuse_leak)
 
     def photograph(self, step: int, attempt: int, pattern: str, polarization: str,
-                   levels: np.ndarray | None = None) -> np.ndarray:
+                   levels: np.ndarray | None = None, *, exposure_s: float | None = None,
+                   bracket: int = 0) -> np.ndarray:
+        """One photograph; ``exposure_s`` overrides the sensor's (an HDR bracket, seeded apart by ``bracket``)."""
         s = self.sensor
-        rng = np.random.default_rng(seed_for(self.session, self.camera_name, step, attempt)) if s.noise else None
-        return expose(self.radiance(pattern, polarization, levels), exposure_s=s.exposure_s, gain=s.gain,
+        parts = (self.session, self.camera_name, step, attempt) + ((bracket,) if bracket else ())
+        rng = np.random.default_rng(seed_for(*parts)) if s.noise else None
+        return expose(self.radiance(pattern, polarization, levels),
+                      exposure_s=s.exposure_s if exposure_s is None else exposure_s, gain=s.gain,
                       radiance_scale=s.radiance_scale, black_level=s.black_level, bit_depth=s.bit_depth,
+                      e_per_dn=s.e_per_dn, read_noise_dn=s.read_noise_dn, rng=rng)
+
+    def dark_frame(self) -> np.ndarray:
+        """A photograph with every LED off: the black level and the read noise (a capped lens, a dark stage)."""
+        s = self.sensor
+        rng = np.random.default_rng(seed_for(self.session, self.camera_name, "dark")) if s.noise else None
+        return expose(np.zeros_like(self.radiance(self.program.patterns[0], "cross")), exposure_s=s.exposure_s,
+                      gain=s.gain, radiance_scale=s.radiance_scale, black_level=s.black_level, bit_depth=s.bit_depth,
                       e_per_dn=s.e_per_dn, read_noise_dn=s.read_noise_dn, rng=rng)

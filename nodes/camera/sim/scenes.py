@@ -14,7 +14,8 @@ Scenes (``make_scene(name, camera, **options)``):
   perturbation), orange diffuse, dielectric specular, spatially varying
   roughness;
 * ``chart``: a grid of spheres with Beckmann m from 0.03 to 0.6, some
-  anisotropic with known tangents.
+  anisotropic with known tangents;
+* ``hdr``: a near-chrome sphere beside a velvet-dark one (exposure sets).
 
 Lights are not occluded by other objects of the scene (only by the surface's
 own horizon); the chart's spheres do not shadow each other.
@@ -288,7 +289,27 @@ def chart(cam: SimCamera, *, rows=4, cols=5, spacing=0.44, radius=0.2, rho_s=0.0
                  segment=np.where(hit, idx, -1), **s)
 
 
-SCENES = {"sphere": sphere, "plane": plane, "heightfield": heightfield, "orange": orange, "chart": chart}
+def hdr(cam: SimCamera, *, spacing=1.1, radius=0.5, bright=(0.9, 0.2, 0.01), dark=(0.02, 0.3, 0.002), ior=1.5) -> Scene:
+    """A dynamic-range test: a near-chrome sphere (rho_s 0.9, m 0.2, rho_d 0.01) beside a velvet-dark one
+    (rho_s 0.02, m 0.3, rho_d 0.002). Under ``full`` the first is ~10^3 times brighter than the second's
+    diffuse, and the gradient patterns leave parts of both darker still."""
+    centers = np.array([[-spacing / 2, 0.0, 0.0], [spacing / 2, 0.0, 0.0]])
+    rays, o, t, idx = _ray_spheres(cam, centers, np.full(2, radius))
+    s = _empty(cam)
+    hit = np.isfinite(t)
+    X = o + rays * np.where(hit, t, 0)[..., None]
+    for i, (rho_s, m, rho_d) in enumerate((bright, dark)):
+        sel = hit & (idx == i)
+        n = (X[sel] - centers[i]) / radius
+        axis = np.broadcast_to(np.array([0.0, 1.0, 0.0]), n.shape)
+        _paint(s, sel, position=X[sel], normal=n, tangent=_orthonormal_tangent(n, np.cross(axis, n)),
+               rho_d=(rho_d,) * 3, rho_s=rho_s, m1=m, m2=m)
+    s["mask"] = hit
+    return Scene("hdr", cam, ior=ior, options=dict(bright=list(bright), dark=list(dark)),
+                 segment=np.where(hit, idx, -1), **s)
+
+
+SCENES = {"sphere": sphere, "plane": plane, "heightfield": heightfield, "orange": orange, "chart": chart, "hdr": hdr}
 
 
 def make_scene(name: str, camera: SimCamera | None = None, **options) -> Scene:

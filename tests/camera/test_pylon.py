@@ -1,0 +1,110 @@
+"""The pylon (Basler/GenICam) backend end to end through pylon's camera emulation (PYLON_CAMEMU).
+
+The emulated camera serves the simulator's photographs of a session, one per software trigger in capture
+order; the maps must equal those the same photographs give through the library (Mono16: bit for bit; Mono12:
+within its quantisation).
+"""
+
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from messages.layouts import even_layout
+from messages.patterns import pattern_set
+from messages.types import Frame
+from nodes.camera.sim.rig import SensorParams, SimRig
+from nodes.camera.sim.scenes import SimCamera
+from nodes.roughness.mapfiles import read_maps
+from nodes.roughness.pipeline import SessionInfo, process
+from nodes.separator.separate import separate
+from tools.verbs.capture import capture
+
+pytest.importorskip("pypylon")
+SIZE = 64
+SENSOR = SensorParams(noise=False)
+
+
+def photographs():
+    cam = SimCamera(SIZE, SIZE)
+    patterns = pattern_set("isotropic")
+    rig = SimRig("any", "cam0", cam, even_layout(), patterns, 16, {"name": "sphere"}, SENSOR)
+    steps = [(pol, pat) for pol in ("cross", "parallel") for pat in patterns]
+    out = []
+    for step, (pol, pat) in enumerate(steps):
+        img = rig.photograph(step, 0, pat, pol, rig.program.levels_of(pat))
+        out.append((pat, pol, np.rint(img.mean(axis=2)).astype(np.uint16)))  # what a Mono16 camera sees
+    return cam, patterns, out
+
+
+def library_maps(cam, patterns, shots, shift=0):
+    frames = {(pat, pol): Frame(camera="cam0", pattern=pat, polarization=pol, step=0, exposure_s=SENSOR.exposure_s,
+                                gain=1.0, black_level=SENSOR.black_level / 2 ** shift,
+                                white_level=float((1 << (16 - shift)) - 1), bit_depth=16 - shift, intrinsics=[],
+                                pose=[], noise={}, radiance_scale=SENSOR.radiance_scale, backend="lib",
+                                image=img >> shift, session="s") for pat, pol, img in shots}
+    seps = {pat: separate(frames[(pat, "cross")], frames[(pat, "parallel")]) for pat in patterns}
+    info = SessionInfo("s", "cam0", even_layout(), patterns, 16, cam.K, cam.pose, noise=seps["full"].noise)
+    return process(info, seps, out_root=None)[0].maps
+
+
+GRAPH = """\
+nodes:
+  - name: lights
+    type: light_controller
+    required: true
+    params: {{backend: sim, cameras: [cam0], scene: {{name: sphere}}}}
+  - name: cam0
+    type: camera
+    params:
+      backend: pylon
+      pixel_format: {fmt}
+      emulation_images: "{images}"
+      width: {size}
+      height: {size}
+      exposure_s: 0.05
+      gain_db: 0.0
+      black_level: {black}
+      radiance_scale: 2000000.0
+      fov_deg: 32.0
+      eye: [0.0, 0.0, 4.0]
+  - name: separator
+    type: separator
+  - name: roughness
+    type: roughness
+    params: {{output_dir: "{out}"}}
+"""
+
+
+@pytest.mark.parametrize("fmt,shift", [("Mono16", 0), ("Mono12", 4)])
+def test_emulated_basler_camera_gives_the_library_maps(launch, tmp_path, fmt, shift):
+    cam, patterns, shots = photographs()
+    images = tmp_path / "images"
+    images.mkdir()
+    for i, (_, _, img) in enumerate(shots):
+        cv2.imwrite(str(images / f"{i:02d}.png"), img)
+    la = launch(GRAPH.format(fmt=fmt, images=images, size=SIZE, out=tmp_path / "maps",
+                             black=SENSOR.black_level / 2 ** shift), env={"PYLON_CAMEMU": "1"})
+    client = la.wait_ready(60)
+    res = capture(client, maps=True, timeout_s=90)
+    assert res["status"] == "complete", (res, la.output[-3000:])
+    maps, side = read_maps(tmp_path / "maps" / res["session"] / "cam0")
+    assert side["photometry"]["linearity"] == "linear"
+    ref = library_maps(cam, patterns, shots, shift)
+    if shift == 0:
+        for name, arr in ref.items():
+            assert np.array_equal(maps[name], arr.astype(maps[name].dtype), equal_nan=True), name
+    else:  # 12 bits: the served values are the 16-bit ones >> 4, so the library is given the same
+        for name, arr in ref.items():
+            assert np.allclose(maps[name], arr, rtol=1e-5, atol=1e-6, equal_nan=True), name
+    assert "camera.linearity" in la.output and "pylon camera open" in la.output
+
+
+def test_no_camera_says_so_fast(launch, tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "PYLON_CAMEMU"}
+    la = launch(GRAPH.format(fmt="Mono12", images="", size=SIZE, out=tmp_path / "maps", black=4.0),
+                "lights.ready_timeout_s:=20", env=env)
+    client = la.wait_ready(60)
+    res = capture(client, maps=False, timeout_s=60)
+    assert res["status"] == "aborted" and "no Basler/GenICam camera found" in res["reason"], res
