@@ -20,7 +20,12 @@ q-2        x y                    [-1/2, 1/2]       x y + 1/2
 (q0..q-2 are the real l = 2 spherical harmonics in Cartesian form, up to
 normalisation.) Named sets: ``isotropic`` = full, x, y, z, q0, q1, q2 (7);
 ``anisotropic`` adds q-1, q-2 (9); ``+complements`` adds x_comp, y_comp,
-z_comp, which halve the variance of the first-order moments.
+z_comp, which halve the variance of the first-order moments; ``full`` alone
+(polarizer leaks, quick looks). Calibration sequences light one LED at a
+time: pattern ``led:K`` drives LED K alone at full scale (no gain
+compensation: the gains are what such a sequence measures); set ``olat``
+is every LED of the layout, ``full+olat`` puts ``full`` first (a board or a
+fixture is found in it). They measure no moments.
 
 A :class:`PatternProgram` compiles a set for a layout and a bit depth:
 
@@ -97,6 +102,7 @@ ISOTROPIC = ("full", "x", "y", "z", "q0", "q1", "q2")
 ANISOTROPIC = ISOTROPIC + ("q-1", "q-2")
 COMPLEMENTS = ("x_comp", "y_comp", "z_comp")
 SETS = {
+    "full": ("full",),
     "isotropic": ISOTROPIC,
     "anisotropic": ANISOTROPIC,
     "isotropic+complements": ISOTROPIC + COMPLEMENTS,
@@ -108,11 +114,44 @@ class PatternError(ValueError):
     """Unknown pattern id or set, or an unusable combination."""
 
 
-def pattern_set(name: str) -> tuple[str, ...]:
+CALIBRATION_SETS = ("olat", "full+olat")
+ALL_SETS = tuple(SETS) + CALIBRATION_SETS
+
+
+def pattern_set(name: str, n_leds: int | None = None) -> tuple[str, ...]:
+    """The patterns of a named set; the calibration sets need the layout's LED count."""
+    if name in CALIBRATION_SETS:
+        if not n_leds:
+            raise PatternError(f"pattern set {name!r} needs the layout's LED count")
+        olat = tuple(olat_pattern(k) for k in range(n_leds))
+        return olat if name == "olat" else ("full",) + olat
     try:
         return SETS[name]
     except KeyError:
-        raise PatternError(f"unknown pattern set {name!r} (known: {', '.join(SETS)})") from None
+        raise PatternError(f"unknown pattern set {name!r} (known: {', '.join(ALL_SETS)})") from None
+
+
+def olat_pattern(led: int) -> str:
+    return f"led:{led}"
+
+
+def olat_led(pattern: str) -> int | None:
+    """The LED of an ``led:K`` pattern (None for a gradient pattern)."""
+    if not pattern.startswith("led:"):
+        return None
+    k = pattern[4:]
+    if not k.isdigit() or len(k) > 6:
+        raise PatternError(f"pattern {pattern!r}: an OLAT pattern is led:<index>")
+    return int(k)
+
+
+def check_pattern(pattern: str, n_leds: int) -> None:
+    led = olat_led(pattern)
+    if led is None:
+        if pattern not in CATALOG:
+            raise PatternError(f"unknown pattern id {pattern!r} (known: {', '.join(CATALOG)}, led:<index>)")
+    elif led >= n_leds:
+        raise PatternError(f"pattern {pattern!r}: the layout has LEDs 0..{n_leds - 1}")
 
 
 def shown_value(pattern: str, directions: np.ndarray) -> np.ndarray:
@@ -126,7 +165,9 @@ def shown_value(pattern: str, directions: np.ndarray) -> np.ndarray:
 
 
 def moments_of(patterns) -> list[str]:
-    """Moments a set of patterns can measure, in canonical order."""
+    """Moments a set of patterns can measure, in canonical order (none for a calibration sequence)."""
+    if any(olat_led(p) is not None for p in patterns):
+        return []
     have = {CATALOG[p].moment for p in patterns}
     if "1" not in have:
         raise PatternError("every pattern set needs 'full' (the normalisation)")
@@ -176,27 +217,69 @@ def compile_program(layout: Layout, patterns, bit_depth: int = 16) -> PatternPro
     """Drive levels, emitted pattern and the exact decoder for ``patterns`` on ``layout``."""
     patterns = tuple(patterns)
     for p in patterns:
-        if p not in CATALOG:
-            raise PatternError(f"unknown pattern id {p!r} (known: {', '.join(CATALOG)})")
+        check_pattern(p, layout.n)
     if len(set(patterns)) != len(patterns):
         raise PatternError(f"pattern listed twice in {patterns}")
     if bit_depth not in (8, 16):
         raise PatternError(f"bit depth must be 8 or 16, got {bit_depth}")
-    moments = moments_of(patterns)
-    w = layout.directions
+    moments_of(patterns)  # refuses a gradient set without 'full'
     present = layout.present
     comp = np.where(present, layout.weights / layout.gains, 0.0)
     scale = 1.0 / comp.max()
-    shown = np.stack([shown_value(p, w) for p in patterns]) * present
-    drive = shown * comp * scale
     full_scale = (1 << bit_depth) - 1
-    levels = np.rint(drive * full_scale).astype(np.uint8 if bit_depth == 8 else np.uint16)
-    emission = levels / full_scale * layout.gains / scale
-    targets = np.stack([MOMENT_FUNCTIONS[m](w) * layout.weights for m in moments])
+    rows = []
+    for p in patterns:
+        led = olat_led(p)
+        if led is None:
+            rows.append(shown_value(p, layout.directions) * present * comp * scale)
+        else:
+            rows.append(np.eye(layout.n)[led])  # full scale, whatever the LED's gain
+    levels = np.rint(np.stack(rows) * full_scale).astype(np.uint8 if bit_depth == 8 else np.uint16)
+    return program_from_levels(layout, patterns, levels, bit_depth, scale)
+
+
+def program_from_levels(layout: Layout, patterns, levels, bit_depth: int, scale: float) -> PatternProgram:
+    """The program that sent ``levels`` (at ``scale``) as it decodes on ``layout``.
+
+    What LEDs emit is ``levels / (2**bits - 1) * g_k / s`` with the gains and
+    presence of ``layout``: give the layout as measured (a calibrated rig) and
+    the decoder inverts what the lights really did, whatever layout the levels
+    were compiled for.
+    """
+    patterns = tuple(patterns)
+    levels = np.asarray(levels)
+    if levels.shape != (len(patterns), layout.n):
+        raise PatternError(f"levels are {levels.shape}, expected ({len(patterns)}, {layout.n})")
+    full_scale = (1 << bit_depth) - 1
+    emission = levels / full_scale * np.where(layout.present, layout.gains, 0.0) / scale
+    return program_from_emission(layout, patterns, emission, bit_depth=bit_depth, levels=levels, scale=scale)
+
+
+def program_from_emission(layout: Layout, patterns, emission, *, bit_depth: int = 16, levels=None,
+                          scale: float = 1.0) -> PatternProgram:
+    """A decoder for patterns whose per-LED emission (sr of unit radiance, rows = patterns) is given.
+
+    For a foreign rig that drives its patterns its own way: its manifest gives
+    what each LED emitted (levels times measured gains, or measured
+    intensities), and the moments are decoded from exactly that emission.
+    """
+    patterns = tuple(patterns)
+    emission = np.asarray(emission, dtype=np.float64)
+    if emission.shape != (len(patterns), layout.n):
+        raise PatternError(f"emission is {emission.shape}, expected ({len(patterns)}, {layout.n})")
+    if not np.all(np.isfinite(emission)) or np.any(emission < 0):
+        raise PatternError("emission must be finite and >= 0")
+    moments = moments_of(patterns)
+    targets = np.stack([MOMENT_FUNCTIONS[m](layout.directions) * layout.weights for m in moments]) if moments \
+        else np.zeros((0, layout.n))
     names, decode = _decoder(list(patterns), emission, moments, targets)
     assert names == moments
-    return PatternProgram(patterns, bit_depth, levels, emission, tuple(moments), decode, targets, layout.hash,
-                          scale)
+    if levels is None:  # a foreign rig's: what the levels would be here, for the record
+        peak = float(emission.max()) or 1.0
+        levels = np.rint(emission / peak * ((1 << bit_depth) - 1)).astype(np.uint8 if bit_depth == 8 else np.uint16)
+        scale = 1.0 / peak
+    return PatternProgram(patterns, bit_depth, np.asarray(levels), emission, tuple(moments), decode, targets,
+                          layout.hash, scale)
 
 
 def _decoder(patterns: list[str], emission: np.ndarray, moments, targets) -> tuple[list[str], np.ndarray]:
@@ -204,7 +287,7 @@ def _decoder(patterns: list[str], emission: np.ndarray, moments, targets) -> tup
     {its pattern, its complement, full} with coef @ emission ~= f(w_k) a_k."""
     names, rows = [], []
     for i, m in enumerate(moments):
-        use = [j for j, p in enumerate(patterns) if CATALOG[p].moment in (m, "1")]
+        use = [j for j, p in enumerate(patterns) if p in CATALOG and CATALOG[p].moment in (m, "1")]
         if not any(CATALOG[patterns[j]].moment == m for j in use):
             continue  # the pattern measuring m is not there
         coef, *_ = np.linalg.lstsq(emission[use].T, targets[i], rcond=None)

@@ -39,7 +39,13 @@ class SessionStart(Message):
 
     ``layout`` is :meth:`messages.layouts.Layout.to_dict`; ``patterns`` is the
     order the patterns are shown in (per polarization state); ``scene`` is the
-    simulator scene description (empty for a real subject).
+    simulator scene description (empty for a real subject). ``calibration``
+    holds what the rig file measured (:func:`camera_calibration` reads it):
+    ``specular_leak`` and ``diffuse_leak`` (every camera), ``cameras``
+    (``{camera: {specular_leak, diffuse_leak}}``, which wins), ``rig``
+    (``{name, file, hash, calibrated}``: the rig file the session ran on) and
+    ``channel_balance`` (the full pattern's per-channel emission relative to
+    its mono one, :meth:`messages.rig.Rig.channel_balance`).
     """
 
     SCHEMA = "SessionStart"
@@ -116,7 +122,9 @@ class Frame(Message):
     at gain 1 for unit radiance (0 if uncalibrated). ``linearity`` says what
     the pixel values are (:data:`LINEARITY`). A light state photographed at
     several exposures (an HDR set) gives ``brackets`` frames, ``bracket`` 0
-    to ``brackets - 1``, which the separator merges.
+    to ``brackets - 1``, which the separator merges. ``distortion`` is the
+    lens model (k1, k2, p1, p2[, k3], :mod:`messages.geometry`; empty: an
+    ideal pinhole): the pipeline undistorts pixel coordinates, never images.
     """
 
     SCHEMA = "Frame"
@@ -140,6 +148,7 @@ class Frame(Message):
     linearity: str = "linear"
     bracket: int = 0
     brackets: int = 1
+    distortion: list[float] = field(default_factory=list)
 
 
 @register
@@ -210,7 +219,8 @@ class SeparatedFrame(Message):
     and ``dn_per_unit`` (DN of the raw photographs per unit here). For a
     merged HDR set, ``exposure_scale`` gives that DN per unit per pixel (the
     sum over the exposures that were not clipped there). ``linearity`` is the
-    photographs' (:data:`LINEARITY`).
+    photographs' (:data:`LINEARITY`); ``distortion`` their camera's lens
+    model (as in :class:`Frame`).
     """
 
     SCHEMA = "SeparatedFrame"
@@ -228,6 +238,7 @@ class SeparatedFrame(Message):
     saturated: np.ndarray = array_field(dtypes=["u1"], ndim=[2])
     exposure_scale: np.ndarray | None = array_field(dtypes=["<f4"], ndim=[2], optional=True)
     linearity: str = "linear"
+    distortion: list[float] = field(default_factory=list)
 
 
 @register
@@ -303,6 +314,16 @@ class Stats(Message):
     period_s: float
     topics: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def camera_calibration(calibration: dict, camera: str) -> dict[str, float]:
+    """``{specular_leak, diffuse_leak}`` of one camera from a SessionStart's ``calibration``."""
+    out = {"specular_leak": 0.0, "diffuse_leak": 0.0}
+    for source in (calibration, (calibration.get("cameras") or {}).get(camera) or {}):
+        for k in out:
+            if isinstance(source.get(k), (int, float)) and not isinstance(source.get(k), bool):
+                out[k] = float(source[k])
+    return out
 
 
 def session_steps(start: SessionStart) -> list[tuple[str, str]]:

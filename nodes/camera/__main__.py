@@ -27,7 +27,8 @@ from collections import deque
 
 import numpy as np
 
-from messages.geometry import flat
+from messages.geometry import distortion_coefficients, flat
+from messages.rig import RigError, load_rig
 from messages.types import Frame, FrameNotice, LightState, SessionStart
 from nodes.runtime import NodeLogic, main
 from .backends import BACKENDS, CameraUnavailable, CaptureFailed, Shot
@@ -39,10 +40,21 @@ from .spec import SPEC
 
 class CameraNode(NodeLogic):
     def on_start(self):
+        self.error = ""
+        if self.params["rig"]:
+            try:
+                self.params = self._from_rig(self.params)
+            except (RigError, ValueError) as exc:
+                self.params = dict(self.params, rig="")
+                self.error = f"rig file: {exc}"
+        try:
+            distortion_coefficients(self.params["distortion"])
+        except ValueError as exc:
+            self.params = dict(self.params, distortion=[])
+            self.error = self.error or f"distortion parameter: {exc}"
         self.backend = BACKENDS[self.params["backend"]](self.params, self.ctx.name)
         self.K, self.pose = self.backend.geometry()
         self.available = False
-        self.error = ""
         self.frames_sent = 0
         self.failures = 0
         self.stale_states = 0
@@ -52,6 +64,9 @@ class CameraNode(NodeLogic):
         self.black_level = self.params["black_level"]
         self.linearity: str | None = None  # this session's verdict, from its first frame
         self.response = None
+        if self.error:
+            self.ctx.log.error("camera.unavailable", self.error)
+            return
         if self.params["response_curve"]:
             try:
                 self.response = ResponseCurve.load(self.params["response_curve"])
@@ -61,8 +76,20 @@ class CameraNode(NodeLogic):
                 return
         self._open()
 
+    def _from_rig(self, params: dict) -> dict:
+        """The parameters with this camera's entry of the rig file in place of size, geometry and response."""
+        rig = load_rig(params["rig"])
+        cam = rig.camera(self.ctx.name)
+        response = rig.response_path(self.ctx.name)
+        out = dict(params, width=cam.size[0], height=cam.size[1], intrinsics=list(cam.intrinsics),
+                   pose=list(cam.pose), distortion=list(cam.distortion))
+        if response is not None:
+            out["response_curve"] = str(response)
+        self.ctx.log.info("camera.rig", f"geometry from rig {rig.name} ({params['rig']}, hash {rig.hash})")
+        return out
+
     def _open(self) -> bool:
-        if self.error.startswith("response curve"):
+        if self.error.startswith(("response curve", "rig file", "distortion")):
             return False
         t0 = time.monotonic()
         try:
@@ -197,6 +224,7 @@ class CameraNode(NodeLogic):
                 camera=self.ctx.name, pattern=state.pattern, polarization=state.polarization, step=state.step,
                 exposure_s=shot.exposure_s, gain=shot.gain, black_level=shot.black_level,
                 white_level=shot.white_level, bit_depth=shot.bit_depth, intrinsics=flat(self.K), pose=flat(self.pose),
+                distortion=[float(x) for x in self.params["distortion"]],
                 noise=shot.noise, radiance_scale=shot.radiance_scale, backend=self.backend.name, image=shot.image,
                 linearity=linearity, bracket=i, brackets=len(shots), session=state.session,
                 capture_ns=shot.capture_ns))

@@ -99,18 +99,43 @@ class SimBackend(CameraBackend):
 
     name = "sim"
 
-    def begin_session(self, start) -> None:
-        from messages.layouts import Layout
-        from .sim.rig import SensorParams, SimRig
+    def open(self) -> dict:
+        if self.params["truth"]:
+            from messages.rig import RigError, load_rig
+            try:
+                self.truth_rig = load_rig(self.params["truth"])
+            except RigError as exc:
+                raise CameraUnavailable(f"sim truth: {exc}") from None
+        return {}
+
+    def believed_camera(self):
+        """The camera as the parameters (or the rig file) describe it."""
         from .sim.scenes import SimCamera
         p = self.params
-        cam = SimCamera(p["width"], p["height"], p["fov_deg"], tuple(p["eye"]), tuple(p["target"]), tuple(p["up"]))
+        return SimCamera(p["width"], p["height"], p["fov_deg"], tuple(p["eye"]), tuple(p["target"]), tuple(p["up"]),
+                         intrinsics=tuple(p["intrinsics"]), pose_rows=tuple(p["pose"]),
+                         distortion=tuple(p["distortion"]), supersample=p["supersample"])
+
+    def begin_session(self, start) -> None:
+        from messages.layouts import Layout
+        from .sim.rig import SensorParams, SimRig, SimTruth
+        p = self.params
+        cam = self.believed_camera()
+        truth_rig = getattr(self, "truth_rig", None)
+        truth = None
+        if truth_rig is not None:
+            if getattr(self, "_truth", None) is None:
+                self._truth = SimTruth.from_rig(truth_rig, self.camera_name, cam)
+            truth = self._truth
         sensor = SensorParams(exposure_s=p["exposure_s"], gain=p["gain"], radiance_scale=p["radiance_scale"],
                               black_level=p["black_level"], bit_depth=p["bit_depth"], e_per_dn=p["e_per_dn"],
                               read_noise_dn=p["read_noise_dn"], noise=p["noise"], specular_leak=p["specular_leak"],
                               diffuse_leak=p["diffuse_leak"], led_radius_deg=p["led_radius_deg"])
-        self.rig = SimRig(start.session, self.camera_name, cam, Layout.from_dict(start.layout), start.patterns,
-                          start.bit_depth, start.scene or {"name": "orange"}, sensor)
+        layout = Layout.from_dict(start.layout)
+        if truth is not None and truth.layout.n != layout.n:
+            raise ValueError(f"the sim truth has {truth.layout.n} lights, the session's layout {layout.n}")
+        self.rig = SimRig(start.session, self.camera_name, cam, layout, start.patterns, start.bit_depth,
+                          start.scene or {"name": "orange"}, sensor, truth)
 
     def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
         rig = getattr(self, "rig", None)
@@ -129,9 +154,7 @@ class SimBackend(CameraBackend):
         return rig.dark_frame()
 
     def geometry(self):
-        from .sim.scenes import SimCamera
-        p = self.params
-        cam = SimCamera(p["width"], p["height"], p["fov_deg"], tuple(p["eye"]), tuple(p["target"]), tuple(p["up"]))
+        cam = self.believed_camera()
         return cam.K, cam.pose
 
 

@@ -17,7 +17,10 @@ SPEC = NodeSpec(
         "height": Param("int", 512, "image height", minimum=0),
         "fov_deg": Param("float", 32.0, "horizontal field of view when no intrinsics are given", minimum=1.0,
                          maximum=170.0),
+        "rig": Param("str", "", "rig file (lightstage calibrate): this camera's size, intrinsics, distortion, pose and "
+                     "response curve, by the node's name; they replace the parameters below"),
         "intrinsics": Param("list", [], "calibrated [fx, fy, cx, cy] in pixels (empty: from fov_deg)"),
+        "distortion": Param("list", [], "lens distortion [k1, k2, p1, p2, k3] (OpenCV's model; empty: none)"),
         "pose": Param("list", [], "calibrated world-from-camera 4x4, 16 row-major values (empty: from eye/target)"),
         "eye": Param("list", [0.0, 0.0, 4.0], "camera centre, world frame (metres, subject at the origin)"),
         "target": Param("list", [0.0, 0.0, 0.0], "point the camera looks at"),
@@ -36,6 +39,10 @@ SPEC = NodeSpec(
         "specular_leak": Param("float", 0.0, "sim: specular passing the crossed polarizer", minimum=0.0, maximum=1.0),
         "diffuse_leak": Param("float", 0.0, "sim: diffuse keeping polarization", minimum=0.0, maximum=1.0),
         "led_radius_deg": Param("float", 0.0, "sim: LED disc radius (0: point LEDs)", minimum=0.0),
+        "truth": Param("str", "", "sim: a rig file saying what the simulated world really is (LED positions, gains, "
+                       "dead LEDs, this camera's lens and pose, polarizer leaks) where the rig's belief differs"),
+        "supersample": Param("int", 1, "sim: rays per pixel along each axis (sub-pixel calibration targets)",
+                             minimum=1, maximum=8),
         # exposure sets (HDR) and linearity
         "exposures": Param("list", [], "photograph every light state at these exposures (s) and merge them (HDR); "
                            "empty: exposure_s alone"),

@@ -12,7 +12,8 @@ import secrets
 import time
 
 from messages.layouts import LayoutError, layout_from_spec
-from messages.patterns import compile_program, pattern_set
+from messages.patterns import ALL_SETS, PatternError, compile_program, pattern_set
+from messages.rig import RigError, load_rig
 from messages.types import FrameNotice, LightState, SessionEnd, SessionStart
 from nodes.runtime import CommandError, NodeLogic, main
 from nodes.runtime.machine import Driver
@@ -29,10 +30,12 @@ class LightController(NodeLogic):
     def on_start(self):
         p = self.params
         try:
-            self.layout = layout_from_spec(p["layout"])
-            self.patterns = pattern_set(p["pattern_set"])
-            self.program = compile_program(self.layout, self.patterns, p["bit_depth"])
-        except (LayoutError, ValueError) as exc:
+            self.rig = load_rig(p["rig"]) if p["rig"] else None
+            self.layout = self.rig.layout() if self.rig else layout_from_spec(p["layout"])
+            self.programs: dict[str, object] = {}
+            self.program = self._program(p["pattern_set"])
+            self.patterns = self.program.patterns
+        except (LayoutError, RigError, ValueError) as exc:
             self.ctx.log.error("lights.config", f"cannot use the configured layout/patterns: {exc}")
             self.ctx.stop("bad configuration")
             return
@@ -41,6 +44,13 @@ class LightController(NodeLogic):
             self.ctx.log.error("lights.config", f"polarizations must be cross and/or parallel, got {p['polarizations']}")
             self.ctx.stop("bad configuration")
             return
+        self.calibration = dict(p["calibration"])
+        if self.rig is not None:
+            self.calibration.update(cameras=self.rig.leaks(), rig=self.rig.describe(),
+                                    channel_balance=self.rig.channel_balance())
+            self.ctx.log.info("lights.rig", f"rig {self.rig.name} ({p['rig']}, hash {self.rig.hash}): "
+                              f"{int(self.rig.present.sum())} of {self.rig.n} lights present")
+        self.setups: dict[str, dict] = {}  # session -> its pattern set, polarizations, scene
         self.backend = self._make_backend()
         self.device_ok = False
         self.sequencer = sq.Sequencer(sq.Timing(p["settle_s"], p["frame_timeout_s"], p["ready_timeout_s"],
@@ -77,6 +87,13 @@ class LightController(NodeLogic):
             self.ctx.log.warning("lights.device", f"lights-off on open failed: {exc}")
         return True
 
+    def _program(self, set_name: str):
+        """The compiled program of a pattern set (compiled once)."""
+        if set_name not in self.programs:
+            self.programs[set_name] = compile_program(self.layout, pattern_set(set_name, self.layout.n),
+                                                      self.params["bit_depth"])
+        return self.programs[set_name]
+
     @property
     def session(self):
         """The running session's progress (None when idle)."""
@@ -87,22 +104,26 @@ class LightController(NodeLogic):
     def _execute(self, action):
         p = self.params
         if isinstance(action, sq.PublishStart):
+            setup = self.setups[action.session]
+            program = self._program(setup["pattern_set"])
             self.ctx.publish("session", SessionStart(
-                pattern_set=p["pattern_set"], patterns=list(self.patterns), polarizations=list(p["polarizations"]),
-                cameras=list(action.cameras), layout=self.layout.to_dict(), layout_hash=self.layout.hash,
-                bit_depth=p["bit_depth"], settle_s=p["settle_s"], calibration=dict(p["calibration"]),
-                scene=dict(p["scene"]), backend=self.backend.name, session=action.session, capture_ns=time.time_ns()))
+                pattern_set=setup["pattern_set"], patterns=list(program.patterns),
+                polarizations=list(setup["polarizations"]), cameras=list(action.cameras),
+                layout=self.layout.to_dict(), layout_hash=self.layout.hash, bit_depth=p["bit_depth"],
+                settle_s=p["settle_s"], calibration=dict(self.calibration), scene=dict(setup["scene"]),
+                backend=self.backend.name, session=action.session, capture_ns=time.time_ns()))
         elif isinstance(action, sq.Show):
+            levels = self._program(self.setups[action.session]["pattern_set"]).levels_of(action.pattern)
             try:
-                return [sq.Shown(self.backend.show(self.program.levels_of(action.pattern), action.polarization))]
+                return [sq.Shown(self.backend.show(levels, action.polarization))]
             except LightDeviceError as exc:
                 self.device_ok = False
                 return [sq.ShowFailed(str(exc))]
         elif isinstance(action, sq.PublishState):
+            levels = self._program(self.setups[action.session]["pattern_set"]).levels_of(action.pattern)
             self.ctx.publish("state", LightState(step=action.step, steps_total=action.steps_total,
                                                  pattern=action.pattern, polarization=action.polarization,
-                                                 bit_depth=p["bit_depth"], attempt=action.attempt,
-                                                 levels=self.program.levels_of(action.pattern),
+                                                 bit_depth=p["bit_depth"], attempt=action.attempt, levels=levels,
                                                  session=action.session, capture_ns=action.latched_ns))
         elif isinstance(action, sq.LightsOff):
             self._lights_off(action.why)
@@ -141,18 +162,43 @@ class LightController(NodeLogic):
         if self.sessions_started < self.params["auto_sessions"] and self.session is None:
             self.start_session()
 
-    def start_session(self, sid: str | None = None) -> str:
+    def start_session(self, sid: str | None = None, *, pattern_set: str | None = None, polarizations=None,
+                      scene: dict | None = None) -> str:
+        """Start a session; a calibration recipe may ask for another pattern set, polarizations and (sim) scene."""
         if self.session is not None:
             raise CommandError(f"session {self.session.id} is still running")
+        p = self.params
+        setup = {"pattern_set": pattern_set or p["pattern_set"],
+                 "polarizations": list(polarizations or p["polarizations"]),
+                 "scene": dict(p["scene"] if scene is None else scene)}
+        if setup["pattern_set"] not in ALL_SETS:
+            raise CommandError(f"unknown pattern set {setup['pattern_set']!r} (known: {', '.join(ALL_SETS)})")
+        bad = [s for s in setup["polarizations"] if s not in ("cross", "parallel")]
+        if bad or len(set(setup["polarizations"])) != len(setup["polarizations"]):
+            raise CommandError(f"polarizations must be cross and/or parallel, each once, got {setup['polarizations']}")
+        try:
+            program = self._program(setup["pattern_set"])
+        except PatternError as exc:
+            raise CommandError(str(exc)) from None
         if not self.device_ok and not self._open_device():
             raise CommandError(f"the {self.backend.name} lights are not available (see the node's log)")
         sid = sid or new_session_id()
-        steps = tuple((pol, pat) for pol in self.params["polarizations"] for pat in self.program.patterns)
-        self._feed(sq.Start(sid, steps, tuple(self.params["cameras"])))
+        self.setups[sid] = setup
+        while len(self.setups) > 64:
+            self.setups.pop(next(iter(self.setups)))
+        steps = tuple((pol, pat) for pol in setup["polarizations"] for pat in program.patterns)
+        try:
+            self._feed(sq.Start(sid, steps, tuple(p["cameras"])))
+        except CommandError:
+            self.setups.pop(sid, None)
+            raise
         self.sessions_started += 1
         return sid
 
     def _rerun(self, action) -> None:
+        self.setups[action.session] = self.setups.get(action.of, {"pattern_set": self.params["pattern_set"],
+                                                                   "polarizations": list(self.params["polarizations"]),
+                                                                   "scene": dict(self.params["scene"])})
         try:
             self._feed(sq.Start(action.session, action.steps, action.cameras, rerun_of=action.of))
             self.sessions_started += 1
@@ -175,9 +221,21 @@ class LightController(NodeLogic):
 
     def on_command(self, name, args):
         if name == "capture":
-            sid = self.start_session(args.get("session") or None)
+            scene = args.get("scene")
+            if scene is not None and not isinstance(scene, dict):
+                raise CommandError("scene must be a mapping")
+            pols = args.get("polarizations")
+            if pols is not None and (not isinstance(pols, list) or not all(isinstance(x, str) for x in pols)):
+                raise CommandError("polarizations must be a list of cross/parallel")
+            set_name = args.get("pattern_set")
+            if set_name is not None and not isinstance(set_name, str):
+                raise CommandError("pattern_set must be a name")
+            sid = self.start_session(args.get("session") or None, pattern_set=set_name, polarizations=pols,
+                                     scene=scene)
+            setup = self.setups[sid]
             return {"session": sid, "steps": len(self.session.steps) if self.session else 0,
-                    "patterns": list(self.patterns), "cameras": list(self.params["cameras"])}
+                    "pattern_set": setup["pattern_set"], "patterns": list(self._program(setup["pattern_set"]).patterns),
+                    "polarizations": setup["polarizations"], "cameras": list(self.params["cameras"])}
         if name == "result":
             sid = args.get("session")
             res = self.sequencer.result(sid)

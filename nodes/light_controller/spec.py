@@ -6,9 +6,12 @@ SPEC = NodeSpec(
     params={
         "backend": Param("str", "sim", "light hardware", choices=("sim", "serial", "dmx")),
         "layout": Param("str", "even", "LED layout: even[:N], latlong[:RxP], fibonacci[:N] or a .csv/.json file"),
-        "pattern_set": Param("str", "isotropic", "patterns of a session",
-                             choices=("isotropic", "anisotropic", "isotropic+complements",
-                                      "anisotropic+complements")),
+        "rig": Param("str", "", "rig file (lightstage calibrate): its measured layout replaces `layout`, its "
+                     "polarizer leaks and identity go into every SessionStart"),
+        "pattern_set": Param("str", "isotropic", "patterns of a session (the capture command may ask for another: "
+                             "full, olat and full+olat are the calibration sequences)",
+                             choices=("isotropic", "anisotropic", "isotropic+complements", "anisotropic+complements",
+                                      "full", "olat", "full+olat")),
         "bit_depth": Param("int", 16, "LED drive resolution", choices=(8, 16)),
         "polarizations": Param("list", ["cross", "parallel"], "polarization states, in capture order"),
         "polarization_mode": Param("str", "banks", "how polarization is switched", choices=("banks", "rotator")),

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from messages.rig import RigError, load_rig
 from messages.types import Maps, SeparatedFrame, SessionEnd, SessionStart
 from nodes.runtime import NodeLogic, main
 from nodes.runtime.machine import Driver, Tick
@@ -24,6 +25,14 @@ class RoughnessNode(NodeLogic):
         p = self.params
         self.collector = co.Collector(co.CollectConfig(p["start_wait_s"], p["end_grace_s"], p["exit_when_idle_s"],
                                                        int(p["hold_max_mb"] * (1 << 20))))
+        self.rig = None
+        if p["rig"]:
+            try:
+                self.rig = load_rig(p["rig"])
+            except RigError as exc:
+                self.ctx.log.error("roughness.config", f"cannot use the rig file: {exc}")
+                self.ctx.stop("bad configuration")
+                return
         self.driver = Driver(self.ctx, self.collector, self._execute)
         self.driver.feed(Tick())  # arms the idle exit of replays, should nothing ever come
 
@@ -38,7 +47,13 @@ class RoughnessNode(NodeLogic):
     def _execute(self, action):
         if isinstance(action, co.PrepareTable):
             t0 = time.monotonic()
-            program_and_lut(action.layout, action.patterns, action.bit_depth)  # build or load it before frames
+            try:  # build or load it before frames
+                program_and_lut(action.layout, action.patterns, action.bit_depth,
+                                self.rig.layout() if self.rig else None)
+            except ValueError as exc:
+                self.ctx.log.error("roughness.bad_session", f"session {action.session}: {exc}",
+                                   session=action.session)
+                return None
             self.ctx.log.info("roughness.session", f"session {action.session}: table ready in "
                               f"{time.monotonic() - t0:.2f} s", session=action.session)
         elif isinstance(action, co.Compute):
@@ -52,10 +67,16 @@ class RoughnessNode(NodeLogic):
     def _compute(self, job: co.Compute) -> dict:
         session, camera, start = job.session, job.camera, job.start
         any_f = next(iter(job.frames.values()))
+        cal = start.calibration
+        balance = self.rig.channel_balance() if self.rig else cal.get("channel_balance")
         info = SessionInfo(session=session, camera=camera, layout=job.layout, patterns=tuple(start.patterns),
                            bit_depth=start.bit_depth, K=np.asarray(any_f.intrinsics).reshape(3, 3),
                            pose=np.asarray(any_f.pose).reshape(4, 4), noise=dict(any_f.noise), units=any_f.units,
-                           extra={"scene": start.scene, "calibration": start.calibration, "backend": start.backend})
+                           extra={"scene": start.scene, "calibration": cal, "backend": start.backend,
+                                  "rig": self.rig.describe() if self.rig else cal.get("rig") or {}},
+                           distortion=list(getattr(any_f, "distortion", []) or []),
+                           decode_layout=self.rig.layout() if self.rig else None,
+                           channel_balance=balance if isinstance(balance, list) else None)
         p = self.params
         try:
             result, sidecar = process(info, job.frames, out_root=p["output_dir"] if p["write_files"] else None,

@@ -19,6 +19,9 @@ frames arrive), :class:`Compute` (make and write the maps of one camera),
 * With ``exit_when_idle_s`` (replays) the node stops once every session it
   saw is closed, nothing waits for its start, and nothing has arrived for
   that long (a replay of a recording with no usable session ends too).
+* A session whose patterns measure no moments (a calibration sequence,
+  ``led:K``) or that was photographed in one polarization state is
+  announced once and not mapped; its frames are ignored.
 * Outcomes per session and camera are kept for the ``result`` command.
 """
 
@@ -27,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from messages.layouts import Layout, LayoutError
+from messages.patterns import PatternError, moments_of
 from messages.types import SeparatedFrame, SessionEnd, SessionStart, delivered_frames
 from nodes.runtime.machine import Log, Tick
 from nodes.runtime.sessions import EarlyMessages
@@ -105,6 +109,7 @@ class Collector:
     open_sessions: set[str] = field(default_factory=set)  # started, not yet closed
     closing: dict[str, _Closing] = field(default_factory=dict)  # sessions whose end arrived
     results: dict[str, dict] = field(default_factory=dict)  # session -> camera -> outcome
+    unmapped: dict[str, None] = field(default_factory=dict)  # calibration sequences seen (latest few)
     computed: int = 0
     unknown: int = 0
     last_activity: float = 0.0
@@ -143,6 +148,8 @@ class Collector:
             end = event.end
             if end.session not in self.sessions:
                 return [self._unknown(m, why) for m, why in self.early.hold(end.session, end, now)]
+            if end.session in self.unmapped:
+                return []
             start, _ = self.sessions[end.session]
             pairs = delivered_frames(start, end)
             expected = {(cam, pat) for cam, pat, _ in pairs
@@ -170,6 +177,18 @@ class Collector:
             return [Log("error", "roughness.bad_session", f"session {start.session}: {exc}",
                         {"session": start.session})]
         self.sessions[start.session] = (start, layout)
+        try:
+            mapped = bool(moments_of(start.patterns)) and set(start.polarizations) == {"cross", "parallel"}
+        except PatternError:
+            mapped = False
+        if not mapped:
+            self.unmapped[start.session] = None
+            while len(self.unmapped) > MAX_DONE:
+                self.unmapped.pop(next(iter(self.unmapped)))
+            self.early.release(start.session)
+            return [Log("info", "roughness.not_mapped", f"session {start.session} ({start.pattern_set}, "
+                        f"{'/'.join(start.polarizations)}) measures no reflectance moments: no maps (a calibration "
+                        f"sequence)", {"session": start.session})]
         self.open_sessions.add(start.session)
         out = [PrepareTable(start.session, layout, tuple(start.patterns), start.bit_depth)]
         while len(self.sessions) > MAX_SESSIONS:
@@ -189,6 +208,8 @@ class Collector:
     def _frame(self, f: SeparatedFrame, now: float) -> list:
         if f.session not in self.sessions:
             return [self._unknown(m, why) for m, why in self.early.hold(f.session, f, now)]
+        if f.session in self.unmapped:
+            return []
         start, _ = self.sessions[f.session]
         key = (f.session, f.camera)
         if f.session in self.closing:

@@ -89,6 +89,8 @@ class Capture:
     scale_map: np.ndarray | None = None
     #: the photographs' linearity (messages.types.LINEARITY); ``nonlinear`` flags every pixel
     linearity: str = "linear"
+    #: lens distortion (k1, k2, p1, p2[, k3]): view vectors come from undistorted pixel coordinates
+    distortion: list | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -212,7 +214,7 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
     d_full = diff[i_full].astype(f32) * f32(decode[0, i_full])  # D[full] per channel
     irradiance = None
     if do_normals:
-        v = view_vectors(cap.K, cap.pose, *cap.shape, rows=rows, dtype=f32)
+        v = view_vectors(cap.K, cap.pose, *cap.shape, rows=rows, distortion=cap.distortion, dtype=f32)
         E = mo.normalised(mS)
         mu, r = mo.mean_direction(E)
         cos_vr = np.clip(mo.dot(v, r), -1, 1)

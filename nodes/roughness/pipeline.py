@@ -12,7 +12,7 @@ import numpy as np
 from messages.layouts import Layout
 from messages.names import check_session_id, inside, path_component
 from messages.types import worse_linearity
-from messages.patterns import compile_program
+from messages.patterns import compile_program, program_from_levels
 from .estimate import Capture, MapsResult, estimate_maps
 from .lut import LUT_VERSION, get_lut
 from .mapfiles import write_maps
@@ -30,17 +30,29 @@ class SessionInfo:
     noise: dict = field(default_factory=dict)
     units: str = "radiance"
     extra: dict = field(default_factory=dict)  # goes to the sidecar
+    distortion: list = field(default_factory=list)
+    #: the rig as measured, when it differs from the layout the levels were compiled for (reprocessing with a
+    #: calibrated rig file): the decoder then inverts what those levels emit on it
+    decode_layout: Layout | None = None
+    #: per colour channel, the full pattern's emission relative to its mono one (messages.rig.Rig.channel_balance)
+    channel_balance: list | None = None
 
 
 _PROGRAMS: dict[tuple, tuple] = {}
 
 
-def program_and_lut(layout: Layout, patterns, bit_depth: int):
-    """Compiled program and its lookup table, kept in memory across sessions."""
-    key = (layout.hash, tuple(patterns), bit_depth)
+def program_and_lut(layout: Layout, patterns, bit_depth: int, decode_layout: Layout | None = None):
+    """Program (the levels compiled for ``layout``, decoded on ``decode_layout`` if given) and its lookup
+    table, kept in memory across sessions."""
+    target = decode_layout if decode_layout is not None else layout
+    key = (layout.hash, target.hash, tuple(patterns), bit_depth)
     if key not in _PROGRAMS:
         prog = compile_program(layout, patterns, bit_depth)
-        _PROGRAMS[key] = (prog, get_lut(prog, layout))
+        if target.hash != layout.hash:
+            if target.n != layout.n:
+                raise ValueError(f"the rig has {target.n} lights, the session's layout {layout.n}")
+            prog = program_from_levels(target, patterns, prog.levels, bit_depth, prog.scale)
+        _PROGRAMS[key] = (prog, get_lut(prog, target))
     return _PROGRAMS[key]
 
 
@@ -52,7 +64,8 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     separator's ``Separated`` (``specular``, ``diffuse`` and ``saturated`` are used).
     """
     t0 = time.monotonic()
-    program, lut = program_and_lut(info.layout, info.patterns, info.bit_depth)
+    program, lut = program_and_lut(info.layout, info.patterns, info.bit_depth, info.decode_layout)
+    decoded_on = info.decode_layout if info.decode_layout is not None else info.layout
     sat = None
     for f in frames.values():
         if f.saturated is not None:
@@ -61,8 +74,14 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     full = frames.get("full")
     scale_map = getattr(full, "exposure_scale", None) if full is not None else None
     cap = Capture({p: f.specular for p, f in frames.items()}, {p: f.diffuse for p, f in frames.items()}, info.K,
-                  info.pose, saturated=sat, noise=info.noise or None, scale_map=scale_map, linearity=linearity)
+                  info.pose, saturated=sat, noise=info.noise or None, scale_map=scale_map, linearity=linearity,
+                  distortion=list(info.distortion))
     result = estimate_maps(cap, program, lut, workers=workers, min_confidence=min_confidence)
+    balance = info.channel_balance
+    if balance and "diffuse_albedo" in result.maps and result.maps["diffuse_albedo"].ndim == 3 \
+            and result.maps["diffuse_albedo"].shape[2] == len(balance):
+        # the LEDs' colours tinted what the diffuse received; the patterns only compensated their mono gains
+        result.maps["diffuse_albedo"] /= np.asarray(balance, dtype=np.float32)
     warnings = []
     if linearity == "nonlinear":
         warnings.append("the photographs are not linear (tone-mapped or gamma-encoded, no response curve): every "
@@ -73,8 +92,11 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     if "valid" in result.maps and not result.maps["valid"].any():
         warnings.append("no pixel is valid (see the flags map for why)")
     sidecar = {"format": "lightstage-maps/1", "session": info.session, "camera": info.camera,
-               "layout_hash": info.layout.hash, "layout_name": info.layout.name, "lights": info.layout.n,
-               "layout": info.layout.to_dict(),
+               "layout_hash": decoded_on.hash, "layout_name": decoded_on.name, "lights": decoded_on.n,
+               "layout": decoded_on.to_dict(), "captured_layout_hash": info.layout.hash,
+               "geometry": {"distortion": [float(x) for x in info.distortion],
+                            "view_vectors": "from undistorted pixel coordinates (the photographs are not resampled)"
+                            if any(info.distortion) else "pinhole (no lens distortion given)"},
                "program_hash": program.hash, "pattern_set": list(info.patterns), "bit_depth": info.bit_depth,
                "lut_version": lut.version, "lut_method": lut.method, "units": info.units,
                "complete": result.complete, "missing_patterns": result.missing, "omitted_maps": result.omitted,

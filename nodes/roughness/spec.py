@@ -5,6 +5,8 @@ SPEC = NodeSpec(
     help="Collects a session's separated frames per camera and computes the reflectance maps.",
     params={
         "output_dir": Param("str", "captures", "maps go to <output_dir>/<session>/<camera>/"),
+        "rig": Param("str", "", "decode on this rig file's measured layout instead of the session's (reprocessing "
+                     "captures of an uncalibrated rig with its calibration): the levels sent stay the session's"),
         "write_files": Param("bool", True, "write EXR/PNG/JSON map files"),
         "publish_maps": Param("bool", True, "publish the Maps message (all arrays)"),
         "workers": Param("int", 0, "estimation threads (0: one per core)", minimum=0),

@@ -21,13 +21,16 @@ Events: :class:`SessionStarted` (a SessionStart: the session's calibration),
   arrived; a frame of a closed session is reported as late.
 * At most ``max_pending`` unpaired frames per session are kept (the oldest
   go first, reported).
+* A session photographed in one polarization state only (a calibration
+  sequence) has nothing to separate: it is announced once and its frames are
+  counted as ``not_separated`` (the recorder keeps them).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart, delivered_frames
+from messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart, camera_calibration, delivered_frames
 from nodes.runtime.machine import Log, Tick
 from nodes.runtime.sessions import EarlyMessages
 from .hdr import MergeError
@@ -83,7 +86,8 @@ class Pairing:
     closing: dict[str, _Closing] = field(default_factory=dict)  # sessions whose end arrived
     closed: dict[str, None] = field(default_factory=dict)  # the latest closed sessions, oldest first
     counts: dict[str, int] = field(default_factory=lambda: {"pairs": 0, "errors": 0, "duplicates": 0, "unpaired": 0,
-                                                              "unknown_session": 0, "late": 0, "never_arrived": 0})
+                                                              "unknown_session": 0, "late": 0, "never_arrived": 0,
+                                                              "not_separated": 0})
 
     def __post_init__(self):
         self.early = EarlyMessages(self.config.start_wait_s, max_messages=self.config.max_pending,
@@ -110,6 +114,8 @@ class Pairing:
             start = self.sessions.get(end.session)
             if start is None:  # it overtook its SessionStart too: it waits with the frames
                 return [self._unknown(m, why) for m, why in self.early.hold(end.session, end, now)]
+            if not separable(start):
+                return []
             if end.session in self.closing:  # a second end (a replay's correction): a smaller claim wins
                 c = self.closing[end.session]
                 c.expected &= delivered_frames(start, end)
@@ -131,6 +137,10 @@ class Pairing:
             self.sessions.pop(old)
             self.arrived.pop(old, None)
         out = []
+        if not separable(start):
+            out.append(Log("info", "separator.not_separated", f"session {start.session} is photographed "
+                           f"{'/'.join(start.polarizations)} only: nothing to separate (a calibration sequence)",
+                           {"session": start.session}))
         for m in self.early.release(start.session):
             out += self.handle(SessionEnded(m), now) if isinstance(m, SessionEnd) else self._frame(m, now)
         return out
@@ -159,6 +169,9 @@ class Pairing:
             return [Log("warning", "separator.late_frame", f"frame {f.camera}/{f.pattern}/{f.polarization} of session "
                         f"{f.session} arrived after the session closed; ignored", {"camera": f.camera,
                                                                                    "session": f.session})]
+        if not separable(start):
+            self.counts["not_separated"] += 1
+            return []
         if f.polarization not in ("cross", "parallel"):
             self.counts["errors"] += 1
             return [Log("error", "separator.bad_frame", f"frame {f.camera}/{f.pattern} step {f.step} has polarization "
@@ -183,11 +196,9 @@ class Pairing:
             return out + self._limit(f.session)
         cross = _ordered(self.pending.pop(key if f.polarization == "cross" else other))
         parallel = _ordered(self.pending.pop(other if f.polarization == "cross" else key))
-        cal = start.calibration
+        leaks = camera_calibration(start.calibration, f.camera)
         try:
-            sep = separate_sets(cross, parallel, specular_leak=float(cal.get("specular_leak", 0.0)),
-                                diffuse_leak=float(cal.get("diffuse_leak", 0.0)),
-                                exposure_rtol=self.config.exposure_rtol)
+            sep = separate_sets(cross, parallel, **leaks, exposure_rtol=self.config.exposure_rtol)
         except (PairError, MergeError) as exc:
             self.counts["errors"] += 1
             return out + [Log("error", "separator.mismatch", str(exc), {"camera": f.camera, "session": f.session,
@@ -198,7 +209,7 @@ class Pairing:
             camera=f.camera, pattern=f.pattern, exposure_s=cross[-1].exposure_s, units=sep.units,
             intrinsics=list(cross[0].intrinsics), pose=list(cross[0].pose), noise=sep.noise, specular=sep.specular,
             diffuse=sep.diffuse, saturated=sep.saturated, exposure_scale=sep.exposure_scale,
-            linearity=sep.linearity, session=f.session,
+            linearity=sep.linearity, distortion=list(cross[0].distortion), session=f.session,
             capture_ns=min(cross[0].capture_ns, parallel[0].capture_ns)))]
 
     def _limit(self, session: str) -> list:
@@ -232,6 +243,10 @@ class Pairing:
                            f"(step {f.step}) has no partner", {"camera": f.camera, "session": session,
                                                               "pattern": f.pattern}))
         return out
+
+
+def separable(start: SessionStart) -> bool:
+    return set(start.polarizations) == {"cross", "parallel"}
 
 
 def _brackets(held: dict) -> int:

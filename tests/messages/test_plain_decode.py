@@ -26,7 +26,7 @@ def test_plain_msgpack_numpy_decode_of_a_published_frame(launch):
     assert topic == b"frames"
     assert set(header) == {"schema", "version", "seq", "capture_ns", "publish_ns", "source", "pub_id",
                            "session", "body", "buffers"}
-    assert (header["schema"], header["version"], header["source"]) == ("Frame", 1, "src")
+    assert (header["schema"], header["version"], header["source"]) == ("Frame", 2, "src")
     assert len(buffers) == len(header["buffers"]) == 1
     desc = header["buffers"][0]
     assert desc["field"] == "image"

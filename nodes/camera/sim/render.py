@@ -12,9 +12,18 @@ one matrix product with the emission matrix.
 
 LEDs are points by default; ``led_radius_deg`` > 0 makes them discs sampled
 at 7 directions (centre and a hexagon at 0.7 of the radius).
+
+Lights are distant by default (the same direction from every surface point).
+A :class:`Lights` with positions puts them where a real stage has them: the
+direction from each surface point X is normalize(P_k - X) and the emission,
+defined at the subject centre c, falls off as |P_k - c|^2 / |P_k - X|^2
+(parallax, the thing a calibrated rig corrects). A Lights may also give each
+LED's gain per colour channel (the diffuse then takes the LED's colour).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,19 +50,23 @@ def _disc_directions(dirs: np.ndarray, radius_deg: float) -> np.ndarray:
 
 
 def led_responses(n, v, t, m1, m2, rho_s, dirs, *, ior=1.5, anisotropic=True, dtype=np.float32):
-    """Per-LED diffuse (cos/pi) and specular (rho_s f_s cos) responses of P pixels: two (P, n_dirs) arrays."""
+    """Per-LED diffuse (cos/pi) and specular (rho_s f_s cos) responses of P pixels: two (P, n_dirs) arrays.
+
+    ``dirs`` is (n_dirs, 3), the same for every pixel (distant lights), or (P, n_dirs, 3), per pixel.
+    """
     n, v, t = (np.asarray(a, dtype=dtype) for a in (n, v, t))
     L = np.asarray(dirs, dtype=dtype)
-    nl = n @ L.T
-    vl = v @ L.T
+    dot = (lambda a: a @ L.T) if L.ndim == 2 else (lambda a: np.einsum("pc,pnc->pn", a, L))
+    nl = dot(n)
+    vl = dot(v)
     nv = np.sum(n * v, -1, keepdims=True)
     inv = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * vl, 1e-12))
     nh = (nl + nv) * inv
     vh = (vl + 1.0) * inv
     if anisotropic:
         b = np.cross(n, t)
-        ht = (t @ L.T + np.sum(t * v, -1, keepdims=True)) * inv
-        hb = (b @ L.T + np.sum(b * v, -1, keepdims=True)) * inv
+        ht = (dot(t) + np.sum(t * v, -1, keepdims=True)) * inv
+        hb = (dot(b) + np.sum(b * v, -1, keepdims=True)) * inv
         spec = torrance_sparrow_cos(nl, nv, nh, vh, m1[:, None].astype(dtype), m2[:, None].astype(dtype), ht, hb,
                                     ior=ior)
     else:
@@ -63,34 +76,105 @@ def led_responses(n, v, t, m1, m2, rho_s, dirs, *, ior=1.5, anisotropic=True, dt
     return diff, spec.astype(dtype, copy=False)
 
 
+@dataclass(frozen=True)
+class Lights:
+    """Where the LEDs really are and what colour they are (the simulated truth of a rig).
+
+    ``positions`` (n, 3) metres with ``center`` the subject centre the emission is
+    defined at; None: distant lights along the layout's directions.
+    ``channel_gains`` (n, 3): each LED's output per colour channel relative to its
+    mono gain (the diffuse takes it; the specular, mono, takes the mean).
+    """
+
+    positions: np.ndarray | None = None
+    center: tuple = (0.0, 0.0, 0.0)
+    channel_gains: np.ndarray | None = None
+
+
+def _sample_positions(positions: np.ndarray, center, radius_deg: float) -> np.ndarray:
+    """(n, s, 3) points across each LED's disc (of angular radius ``radius_deg`` seen from the centre)."""
+    c = np.asarray(center, dtype=np.float64)
+    vec = positions - c
+    dist = np.linalg.norm(vec, axis=1, keepdims=True)
+    dirs = _disc_directions(vec / dist, radius_deg)  # (n, s, 3)
+    # a point of the disc's plane through P_k along each sample direction
+    cosang = np.einsum("nsc,nc->ns", dirs, vec / dist)
+    return c + dirs * (dist / cosang[..., None])
+
+
 def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_radius_deg: float = 0.0,
-                     tile_px: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-    """Diffuse (n_e, h, w, 3) and specular (n_e, h, w) radiance under each row of ``emission`` (n_e, n_leds)."""
+                     tile_px: int = 4096, lights: Lights | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Diffuse (n_e, h, w, 3) and specular (n_e, h, w) radiance under each row of ``emission`` (n_e, n_leds).
+
+    Only LEDs lit in some row are evaluated (an OLAT row costs one LED).
+    """
     emission = np.atleast_2d(np.asarray(emission, dtype=np.float64))
     if emission.shape[1] != layout.n:
         raise ValueError(f"emission has {emission.shape[1]} LEDs, layout {layout.n}")
+    lights = lights or Lights()
+    lit = np.flatnonzero(np.any(emission != 0, axis=0))
     h, w = scene.mask.shape
     idx = np.flatnonzero(scene.mask.ravel())
     n_e = emission.shape[0]
     D = np.zeros((n_e, h * w, 3), np.float32)
     S = np.zeros((n_e, h * w), np.float32)
-    samples = _disc_directions(layout.directions, led_radius_deg)  # (n, s, 3)
-    n_s = samples.shape[1]
-    dirs = samples.reshape(-1, 3)
-    E = (np.repeat(emission, n_s, axis=1) / n_s).T.astype(np.float32)  # (n*s, n_e)
+    if lit.size == 0:
+        return D.reshape(n_e, h, w, 3), S.reshape(n_e, h, w)
+    gains_c = np.ones((layout.n, 3)) if lights.channel_gains is None else np.asarray(lights.channel_gains, float)
+    gains_c = gains_c[lit] / gains_c[lit].mean(axis=1, keepdims=True)
+    if lights.positions is None:
+        samples = _disc_directions(layout.directions[lit], led_radius_deg)  # (n, s, 3)
+        points = None
+    else:
+        points = _sample_positions(np.asarray(lights.positions, float)[lit], lights.center, led_radius_deg)
+        samples = None
+        c = np.asarray(lights.center, dtype=np.float64)
+        dist2_c = np.sum((points - c) ** 2, axis=-1).reshape(-1)  # (n*s,)
+        tile_px = min(tile_px, max(256, 2_000_000 // max(points.shape[0] * points.shape[1], 1)))
+    n_s = (samples if samples is not None else points).shape[1]
+    E = (np.repeat(emission[:, lit], n_s, axis=1) / n_s).T.astype(np.float32)  # (n*s, n_e)
+    Ec = [(np.repeat(emission[:, lit] * gains_c[:, ch][None, :], n_s, axis=1) / n_s).T.astype(np.float32)
+          for ch in range(3)] if lights.channel_gains is not None else None
     normal = scene.normal.reshape(-1, 3)
     view = scene.view.reshape(-1, 3)
     tangent = scene.tangent.reshape(-1, 3)
+    position = scene.position.reshape(-1, 3)
     m1, m2 = scene.m1.ravel(), scene.m2.ravel()
     rho_s, rho_d = scene.specular_albedo.ravel(), scene.diffuse_albedo.reshape(-1, 3)
     aniso = bool(np.any(scene.anisotropic))
     for start in range(0, len(idx), tile_px):
         sel = idx[start:start + tile_px]
-        diff, spec = led_responses(normal[sel], view[sel], tangent[sel], m1[sel], m2[sel], rho_s[sel], dirs,
-                                   ior=scene.ior, anisotropic=aniso)
-        d_img = diff @ E  # (p, n_e)
+        if points is None:
+            dirs, falloff = samples.reshape(-1, 3), None
+        else:
+            vec = points.reshape(1, -1, 3) - position[sel][:, None, :]  # (p, n*s, 3)
+            d2 = np.sum(vec * vec, axis=-1)
+            dirs = (vec / np.sqrt(d2)[..., None]).astype(np.float32)
+            falloff = (dist2_c[None, :] / d2).astype(np.float32)
+        shiny = rho_s[sel] > 0  # a matte pixel (a printed board, a white ball) needs no specular term
+        if shiny.all():
+            diff, spec = led_responses(normal[sel], view[sel], tangent[sel], m1[sel], m2[sel], rho_s[sel], dirs,
+                                       ior=scene.ior, anisotropic=aniso)
+        else:
+            nL = normal[sel].astype(np.float32)
+            diff = np.maximum(nL @ dirs.T if dirs.ndim == 2 else np.einsum("pc,pnc->pn", nL, dirs), 0.0)
+            diff *= np.float32(1.0 / np.pi)
+            spec = np.zeros_like(diff)
+            if shiny.any():
+                d_sh = dirs if dirs.ndim == 2 else dirs[shiny]
+                sh = sel[shiny]
+                _, spec[shiny] = led_responses(normal[sh], view[sh], tangent[sh], m1[sh], m2[sh], rho_s[sh], d_sh,
+                                               ior=scene.ior, anisotropic=aniso)
+        if falloff is not None:
+            diff *= falloff
+            spec *= falloff
         S[:, sel] = (spec @ E).T
-        D[:, sel, :] = d_img.T[:, :, None] * rho_d[sel][None, :, :].astype(np.float32)
+        rd = rho_d[sel].astype(np.float32)
+        if lights.channel_gains is None:  # white LEDs: one product serves every channel
+            D[:, sel, :] = (diff @ E).T[:, :, None] * rd[None, :, :]
+        else:
+            for ch in range(3):
+                D[:, sel, ch] = (diff @ Ec[ch]).T * rd[None, :, ch]
     return D.reshape(n_e, h, w, 3), S.reshape(n_e, h, w)
 
 

@@ -5,6 +5,13 @@ in-process to get the very same frames: scene, program and per-pattern
 renderings are made once per session; each photograph is then the
 polarization mix of the cached rendering, exposed by the sensor model with
 noise seeded from (session, camera, step, attempt).
+
+A :class:`SimTruth` makes the simulated world differ from what the rig
+believes (the layout in SessionStart, the camera's parameters): LEDs where
+they really are, with their real gains and colours, dead ones dark, the real
+lens and pose, leaky polarizers. The lights still send the levels compiled
+for the believed layout; the truth decides what those levels emit. This is
+what the calibration tests and demo measure against.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import numpy as np
 
 from messages.layouts import Layout
 from messages.patterns import compile_program
-from .render import combine_polarization, expose, render_emissions
+from .render import Lights, combine_polarization, expose, render_emissions
 from .scenes import SimCamera, make_scene
 
 
@@ -43,7 +50,32 @@ class SensorParams:
         return {"e_per_dn": self.e_per_dn / self.gain, "read_noise_dn": self.read_noise_dn} if self.noise else {}
 
 
+@dataclass(frozen=True)
+class SimTruth:
+    """The simulated world where it differs from the rig's belief (see the module docstring)."""
+
+    layout: Layout  # true directions (from the centre), gains (mono), presence
+    lights: Lights  # true positions and colours
+    camera: SimCamera | None = None  # the true lens and pose (None: the believed camera)
+    specular_leak: float | None = None
+    diffuse_leak: float | None = None
+
+    @classmethod
+    def from_rig(cls, rig, camera_name: str, believed: SimCamera) -> "SimTruth":
+        """The truth of a rig file (``messages.rig``): its lights, and its camera ``camera_name`` if it has one."""
+        cam, spec, diff = None, None, None
+        if camera_name in rig.cameras:
+            c = rig.cameras[camera_name]
+            cam = SimCamera(c.size[0], c.size[1], intrinsics=tuple(c.intrinsics), pose_rows=tuple(c.pose),
+                            distortion=tuple(c.distortion), supersample=believed.supersample)
+            spec, diff = c.specular_leak, c.diffuse_leak
+        lights = Lights(None if rig.positions is None else np.asarray(rig.positions), tuple(rig.center),
+                        np.asarray(rig.channel_gains))
+        return cls(rig.layout(), lights, cam, spec, diff)
+
+
 _RENDERED: dict = {}
+LAZY_ABOVE = 40_000_000  # patterns x rendered pixels beyond which each photograph is rendered when taken
 
 
 def seed_for(*parts) -> int:
@@ -54,35 +86,57 @@ class SimRig:
     """One session of one simulated camera."""
 
     def __init__(self, session: str, camera_name: str, camera: SimCamera, layout: Layout, patterns, bit_depth: int,
-                 scene: dict, sensor: SensorParams):
+                 scene: dict, sensor: SensorParams, truth: SimTruth | None = None):
         self.session = session
         self.camera_name = camera_name
         self.camera = camera
         self.layout = layout
         self.sensor = sensor
+        self.truth = truth
         self.program = compile_program(layout, patterns, bit_depth)
-        key = (json.dumps(scene, sort_keys=True), camera, self.program.hash, sensor.led_radius_deg)
+        render_cam = truth.camera if truth is not None and truth.camera is not None else camera
+        self.world = truth.layout if truth is not None else layout
+        self.lights = truth.lights if truth is not None else None
+        self.emission = self._emission(self.program.levels)
+        key = (json.dumps(scene, sort_keys=True), render_cam, self.program.hash, sensor.led_radius_deg,
+               id(truth) if truth is not None else None)
         if key not in _RENDERED:  # sessions of the same rig render the same: once is enough
             options = {k: v for k, v in scene.items() if k != "name"}
-            sc = make_scene(scene.get("name", "orange"), camera, **options)
             _RENDERED.clear()  # one rig's renderings at a time (they can be large)
-            _RENDERED[key] = (sc, *render_emissions(sc, layout, self.program.emission,
-                                                   led_radius_deg=sensor.led_radius_deg))
+            sc = make_scene(scene.get("name", "orange"), render_cam, **options)
+            if len(self.program.patterns) * sc.mask.size > LAZY_ABOVE:
+                _RENDERED[key] = (sc, None, None)  # rendered photograph by photograph
+            else:
+                _RENDERED[key] = (sc, *render_emissions(sc, self.world, self.emission,
+                                                       led_radius_deg=sensor.led_radius_deg, lights=self.lights))
         self.scene, self.D, self.S = _RENDERED[key]
+        self.supersample = self.scene.mask.shape[0] // render_cam.height  # a scene may shade per pixel
+        spec = truth.specular_leak if truth is not None and truth.specular_leak is not None else sensor.specular_leak
+        diff = truth.diffuse_leak if truth is not None and truth.diffuse_leak is not None else sensor.diffuse_leak
+        self.leaks = (spec, diff)
+
+    def _emission(self, levels: np.ndarray) -> np.ndarray:
+        """What ``levels`` (rows of drive levels, compiled for the believed layout) emit in this world."""
+        full_scale = (1 << self.program.bit_depth) - 1
+        gains = np.where(self.world.present, self.world.gains, 0.0)
+        return np.atleast_2d(np.asarray(levels, float)) / full_scale * gains / self.program.scale
 
     def radiance(self, pattern: str, polarization: str, levels: np.ndarray | None = None) -> np.ndarray:
         """Radiance through the polarizer for a pattern; ``levels`` other than the program's are rendered."""
         i = self.program.index(pattern)
-        if levels is None or np.array_equal(levels, self.program.levels[i]):
+        if self.D is not None and (levels is None or np.array_equal(levels, self.program.levels[i])):
             D, S = self.D[i], self.S[i]
         else:
-            emission = np.asarray(levels, float) / ((1 << self.program.bit_depth) - 1) * self.layout.gains \
-                / self.program.scale
-            Ds, Ss = render_emissions(self.scene, self.layout, emission[None],
-                                      led_radius_deg=self.sensor.led_radius_deg)
+            emission = self.emission[i:i + 1] if levels is None else self._emission(levels)
+            Ds, Ss = render_emissions(self.scene, self.world, emission, led_radius_deg=self.sensor.led_radius_deg,
+                                      lights=self.lights)
             D, S = Ds[0], Ss[0]
-        return combine_polarization(D, S, polarization, specular_leak=self.sensor.specular_leak,
-                                    diffuse_leak=self.sensor.diffuse_leak)
+        out = combine_polarization(D, S, polarization, specular_leak=self.leaks[0], diffuse_leak=self.leaks[1])
+        s = self.supersample
+        if s > 1:  # the sensor integrates the rays of each pixel
+            h, w = out.shape[0] // s, out.shape[1] // s
+            out = out.reshape(h, s, w, s, *out.shape[2:]).mean(axis=(1, 3))
+        return out
 
     def photograph(self, step: int, attempt: int, pattern: str, polarization: str,
                    levels: np.ndarray | None = None, *, exposure_s: float | None = None,

@@ -23,6 +23,7 @@ own horizon); the chart's spheres do not shadow each other.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,29 +33,68 @@ from messages.geometry import intrinsics_matrix, look_at_pose, pixel_rays
 
 @dataclass(frozen=True)
 class SimCamera:
+    """The simulated camera: a pinhole from ``fov_deg``/``eye``/``target``, or
+    explicit ``intrinsics`` (fx, fy, cx, cy) and ``pose_rows`` (16 values), with
+    an optional lens ``distortion`` (messages/geometry.py). ``supersample`` s
+    renders s x s rays per pixel (the scene's arrays are s times larger; the
+    rig averages them back): edges and narrow highlights then integrate over
+    the pixel as a sensor does, which sub-pixel calibration targets need."""
+
     width: int = 512
     height: int = 512
     fov_deg: float = 32.0
     eye: tuple = (0.0, 0.0, 4.0)
     target: tuple = (0.0, 0.0, 0.0)
     up: tuple = (0.0, 1.0, 0.0)
+    intrinsics: tuple = ()
+    pose_rows: tuple = ()
+    distortion: tuple = ()
+    supersample: int = 1
 
     @property
     def K(self) -> np.ndarray:
+        if self.intrinsics:
+            return intrinsics_matrix(*self.intrinsics)
         f = (self.width / 2) / np.tan(np.radians(self.fov_deg) / 2)
         return intrinsics_matrix(f, f, self.width / 2, self.height / 2)
 
     @property
     def pose(self) -> np.ndarray:
+        if self.pose_rows:
+            return np.asarray(self.pose_rows, dtype=np.float64).reshape(4, 4)
         return look_at_pose(self.eye, self.target, self.up)
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        """(rows, columns) of the rendered (supersampled) grid."""
+        return self.height * self.supersample, self.width * self.supersample
+
+    def rays(self) -> np.ndarray:
+        """Unit world rays of the rendered grid (rows, columns, 3); read-only, the last camera's are kept
+        (a calibration sequence renders many scenes through one camera)."""
+        return _rays(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> "SimCamera":
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
     def to_dict(self) -> dict:
-        return {"width": self.width, "height": self.height, "fov_deg": self.fov_deg, "eye": list(self.eye),
-                "target": list(self.target), "up": list(self.up)}
+        d = {"width": self.width, "height": self.height, "fov_deg": self.fov_deg, "eye": list(self.eye),
+             "target": list(self.target), "up": list(self.up)}
+        for k in ("intrinsics", "pose_rows", "distortion"):
+            if getattr(self, k):
+                d[k] = list(getattr(self, k))
+        if self.supersample != 1:
+            d["supersample"] = self.supersample
+        return d
+
+
+@functools.lru_cache(maxsize=2)
+def _rays(cam: SimCamera) -> np.ndarray:
+    rays = pixel_rays(cam.K, cam.pose, cam.height, cam.width, distortion=cam.distortion or None,
+                      subsample=cam.supersample)
+    rays.flags.writeable = False
+    return rays
 
 
 @dataclass
@@ -76,7 +116,7 @@ class Scene:
     @property
     def view(self) -> np.ndarray:
         """Unit vectors from each pixel's surface point to the camera centre."""
-        return -pixel_rays(self.camera.K, self.camera.pose, self.camera.height, self.camera.width)
+        return -self.camera.rays()
 
     @property
     def anisotropic(self) -> np.ndarray:
@@ -88,7 +128,7 @@ class Scene:
 
 
 def _empty(cam: SimCamera):
-    h, w = cam.height, cam.width
+    h, w = cam.grid
     return dict(mask=np.zeros((h, w), bool), position=np.zeros((h, w, 3)), normal=np.zeros((h, w, 3)),
                 tangent=np.zeros((h, w, 3)), diffuse_albedo=np.zeros((h, w, 3)), specular_albedo=np.zeros((h, w)),
                 m1=np.ones((h, w)), m2=np.ones((h, w)))
@@ -117,7 +157,7 @@ def _orthonormal_tangent(n: np.ndarray, hint: np.ndarray) -> np.ndarray:
 
 def _ray_spheres(cam: SimCamera, centers: np.ndarray, radii: np.ndarray):
     """Nearest hit of every pixel ray with a set of spheres: (t, index) with t = inf for misses."""
-    rays = pixel_rays(cam.K, cam.pose, cam.height, cam.width)
+    rays = cam.rays()
     o = np.asarray(cam.pose)[:3, 3]
     best_t = np.full(rays.shape[:2], np.inf)
     best_i = np.full(rays.shape[:2], -1)
@@ -155,7 +195,7 @@ def plane(cam: SimCamera, *, tilt_deg=30.0, half_size=1.0, m=0.2, rho_s=0.04, rh
     n0 = np.array([0.0, np.sin(a), np.cos(a)])
     u = np.array([1.0, 0.0, 0.0])
     w = np.cross(n0, u)
-    rays = pixel_rays(cam.K, cam.pose, cam.height, cam.width)
+    rays = cam.rays()
     o = np.asarray(cam.pose)[:3, 3]
     denom = rays @ n0
     t = np.where(np.abs(denom) > 1e-9, -(o @ n0) / np.where(np.abs(denom) > 1e-9, denom, 1), np.inf)
@@ -180,7 +220,7 @@ def heightfield(cam: SimCamera, *, half_size=1.0, amplitude=0.08, bumps=12, m=0.
         g = amp * np.exp(-(dx * dx + dy * dy) / (2 * width ** 2))
         return g.sum(-1), (-dx / width ** 2 * g).sum(-1), (-dy / width ** 2 * g).sum(-1)
 
-    rays = pixel_rays(cam.K, cam.pose, cam.height, cam.width)
+    rays = cam.rays()
     o = np.asarray(cam.pose)[:3, 3]
     t = -o[2] / np.where(np.abs(rays[..., 2]) > 1e-9, rays[..., 2], -1e-9)
     for _ in range(8):  # fixed point: z(t) = h(x(t), y(t))
@@ -313,9 +353,13 @@ SCENES = {"sphere": sphere, "plane": plane, "heightfield": heightfield, "orange"
 
 
 def make_scene(name: str, camera: SimCamera | None = None, **options) -> Scene:
-    """Build a named scene for ``camera`` (default: 512 x 512 looking down -z from z = 4)."""
+    """Build a named scene for ``camera`` (default: 512 x 512 looking down -z from z = 4); the calibration
+    targets ``charuco`` and ``fixture`` are in :mod:`.targets`."""
+    from . import targets
+
+    builders = {**SCENES, "charuco": targets.charuco, "fixture": targets.fixture}
     try:
-        builder = SCENES[name]
+        builder = builders[name]
     except KeyError:
-        raise ValueError(f"unknown scene {name!r} (known: {', '.join(SCENES)})") from None
+        raise ValueError(f"unknown scene {name!r} (known: {', '.join(builders)})") from None
     return builder(camera or SimCamera(), **options)
