@@ -144,6 +144,19 @@ def pixel_rays(K, pose, height: int, width: int, *, rows: slice | None = None, d
     return d
 
 
+def rays_at(K, pose, uv, distortion=None) -> np.ndarray:
+    """Unit world rays (n, 3) through continuous pixel coordinates ``uv`` (n, 2); the inverse of
+    :func:`project_points` (a pixel's centre is at +0.5)."""
+    K = _check_K(K)
+    R = np.asarray(pose, dtype=np.float64).reshape(4, 4)[:3, :3]
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    yd = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    xd = (uv[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    x, y = undistort_normalised(xd, yd, distortion_coefficients(distortion))
+    d = np.stack([x, y, np.ones_like(x)], axis=1) @ R.T
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
 def view_vectors(K, pose, height: int, width: int, *, rows: slice | None = None, distortion=None,
                  dtype=np.float64) -> np.ndarray:
     """Unit vectors from each pixel's surface point towards the camera centre (h, w, 3)."""

@@ -280,13 +280,18 @@ def load_rig(path: str | Path) -> Rig:
         text = path.read_text()
     except OSError as exc:
         raise RigError(f"{path}: cannot read the rig file: {exc.strerror or exc}") from None
+    return parse_rig(text, str(path), path=path)
+
+
+def parse_rig(text: str, where: str, *, path: Path | None = None) -> Rig:
+    """A rig file's text; :class:`RigError` names the line and field of any problem."""
     try:
-        return parse_rig(text, str(path), path=path)
+        return _parse(text, where, path)
     except DocumentError as exc:
         raise RigError(str(exc)) from None
 
 
-def parse_rig(text: str, where: str, *, path: Path | None = None) -> Rig:
+def _parse(text: str, where: str, path: Path | None) -> Rig:
     doc = load(text, where).expect("format", "name", "center", "radius", "lights", "cameras", "calibrations")
     fmt = doc.take("format", str)
     if fmt != FORMAT:

@@ -5,4 +5,8 @@ Subscribes ``topics`` (reliable, undecoded) to the topics of its ``topics`` para
 :mod:`messages.recording`; ``writer.py`` writes it (direct I/O, zero-copy
 frames); a writer thread behind a bounded queue keeps the sockets
 drained, and a full queue slows the publishers (nothing is dropped).
+
+Commands: ``status`` (what it holds, per session) and ``split`` (finish the
+current file, so it can be read while recording goes on in the next one:
+what ``lightstage calibrate`` does after each recipe session).
 """

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from messages.names import UnsafeName, inside, path_component
 from messages.wire import DecodeError, decode
-from nodes.runtime import NodeLogic, main
+from nodes.runtime import CommandError, NodeLogic, main
 from .writer import RecordingWriter
 from .spec import SPEC
 
@@ -164,6 +164,11 @@ class RecorderNode(NodeLogic):
                     self.writer.add(topic, header, payload)
                     self.written += 1
                     self.last_write = time.monotonic()
+                elif item[0] == "split":
+                    closed = self.writer.files[-1]
+                    self.writer.split()
+                    item[1]["file"] = str(closed)
+                    item[1]["done"].set()
                 else:
                     _, name, data = item
                     self.writer.add_metadata(name, data, every_file=True)
@@ -184,6 +189,14 @@ class RecorderNode(NodeLogic):
                     "received": sum(self.sessions.values()), "written": self.written,
                     "in_file": self.writer.committed if self.writer else 0, "sessions": dict(self.sessions),
                     "lost": self.lost_write_failed + self.lost_at_shutdown}
+        if name == "split":  # close the file (complete, readable) and go on in the next one
+            if self.writer is None or self.error:
+                raise CommandError(f"not recording: {self.error or 'no writer'}")
+            item = {"done": threading.Event()}
+            self.queue.put(("split", item), 0, lambda: self.ctx.stopping)
+            if not item["done"].wait(30.0):
+                raise CommandError("the writer did not reach the split within 30 s")
+            return {"closed": item["file"], "file": str(self.writer.files[-1])}
         return super().on_command(name, args)
 
     def _counters(self) -> dict:

@@ -21,9 +21,10 @@ Events: :class:`SessionStarted` (a SessionStart: the session's calibration),
   arrived; a frame of a closed session is reported as late.
 * At most ``max_pending`` unpaired frames per session are kept (the oldest
   go first, reported).
-* A session photographed in one polarization state only (a calibration
-  sequence) has nothing to separate: it is announced once and its frames are
-  counted as ``not_separated`` (the recorder keeps them).
+* A session photographed in one polarization state only, or of patterns
+  without moments (a calibration sequence: one LED at a time) has nothing to
+  separate: it is announced once and its frames are counted as
+  ``not_separated`` (the recorder keeps them).
 """
 
 from __future__ import annotations
@@ -138,8 +139,8 @@ class Pairing:
             self.arrived.pop(old, None)
         out = []
         if not separable(start):
-            out.append(Log("info", "separator.not_separated", f"session {start.session} is photographed "
-                           f"{'/'.join(start.polarizations)} only: nothing to separate (a calibration sequence)",
+            out.append(Log("info", "separator.not_separated", f"session {start.session} ({start.pattern_set}, "
+                           f"{'/'.join(start.polarizations)}) has nothing to separate (a calibration sequence)",
                            {"session": start.session}))
         for m in self.early.release(start.session):
             out += self.handle(SessionEnded(m), now) if isinstance(m, SessionEnd) else self._frame(m, now)
@@ -246,7 +247,15 @@ class Pairing:
 
 
 def separable(start: SessionStart) -> bool:
-    return set(start.polarizations) == {"cross", "parallel"}
+    """Both polarization states, and gradient patterns the roughness node decodes (a calibration sequence of
+    one light at a time is solved from the raw photographs by ``lightstage calibrate``)."""
+    from messages.patterns import moments_of
+    if set(start.polarizations) != {"cross", "parallel"}:
+        return False
+    try:
+        return bool(moments_of(start.patterns))
+    except (KeyError, ValueError):
+        return True  # an unknown set: let the pairing and the roughness node judge it
 
 
 def _brackets(held: dict) -> int:

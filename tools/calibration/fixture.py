@@ -36,8 +36,9 @@ class CameraGeometry:
         return cls(name, c.K, c.pose_matrix, np.asarray(c.distortion, dtype=np.float64), tuple(c.size))
 
 
-def locate(image: np.ndarray, cam: CameraGeometry, fixture: Fixture) -> tuple[np.ndarray, dict]:
-    """World-from-board pose of the fixture seen in ``image`` (linear, ``full`` lights), and residuals."""
+def locate(image: np.ndarray, cam: CameraGeometry, fixture: Fixture) -> tuple[np.ndarray, dict, Detection]:
+    """World-from-board pose of the fixture seen in ``image`` (linear, ``full`` lights), residuals, and the
+    board's detected corners."""
     import cv2
     from .cameras import _matrix
 
@@ -57,17 +58,17 @@ def locate(image: np.ndarray, cam: CameraGeometry, fixture: Fixture) -> tuple[np
     reproj = project_points(cam.K, cam.pose, fixture.board.corners[det.ids] @ world_from_board[:3, :3].T
                             + world_from_board[:3, 3], cam.distortion) - 0.5 - det.points
     return world_from_board, {"corners": int(len(det.ids)),
-                              "rms_px": round(float(np.sqrt(np.mean(np.sum(reproj ** 2, axis=1)))), 4)}
+                              "rms_px": round(float(np.sqrt(np.mean(np.sum(reproj ** 2, axis=1)))), 4)}, det
 
 
 def locate_all(images: dict[str, np.ndarray], cams: dict[str, CameraGeometry], fixture: Fixture
-               ) -> tuple[np.ndarray, dict]:
+               ) -> tuple[np.ndarray, dict, dict[str, Detection]]:
     """The fixture's pose from every camera that sees its board (the one with most corners wins; the
-    others' disagreement is reported)."""
-    poses, notes = {}, {}
+    others' disagreement is reported), and each camera's detected corners."""
+    poses, notes, dets = {}, {}, {}
     for name, img in images.items():
         try:
-            poses[name], notes[name] = locate(img, cams[name], fixture)
+            poses[name], notes[name], dets[name] = locate(img, cams[name], fixture)
         except CalibrationError as exc:
             notes[name] = {"error": str(exc)}
     if not poses:
@@ -75,7 +76,7 @@ def locate_all(images: dict[str, np.ndarray], cams: dict[str, CameraGeometry], f
     best = max(poses, key=lambda n: notes[n]["corners"])
     for name, T in poses.items():
         notes[name]["offset_mm_from_" + best] = round(float(np.linalg.norm(T[:3, 3] - poses[best][:3, 3]) * 1e3), 3)
-    return poses[best], notes
+    return poses[best], notes, dets
 
 
 @dataclass

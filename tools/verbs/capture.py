@@ -35,15 +35,19 @@ def find_node(client: GraphClient, node_type: str, name: str | None) -> str:
 
 
 def capture(client: GraphClient, *, node: str | None = None, session: str | None = None, wait: bool = True,
-            maps: bool = False, timeout_s: float = 300.0, poll_s: float = 0.2) -> dict:
-    """Start a session and (optionally) wait for its end and its maps. Used by the CLI and the demo.
+            maps: bool = False, timeout_s: float = 300.0, poll_s: float = 0.2, setup: dict | None = None) -> dict:
+    """Start a session and (optionally) wait for its end and its maps. Used by the CLI, the demo and the
+    calibrations (``setup``: the light controller's per-session ``pattern_set``, ``polarizations``, ``scene``).
 
     It asks the nodes (their ``result`` command) rather than listening to topics, so a
     message published before a listener joined cannot be missed.
     """
     lights = find_node(client, "light_controller", node)
     restarts = {n["name"]: n["restarts"] for n in client.request("nodes") if n["type"] == "roughness"}
-    started = client.command(lights, "capture", {"session": session} if session else {}, timeout_s=30.0)
+    args = dict(setup or {})
+    if session:
+        args["session"] = session
+    started = client.command(lights, "capture", args, timeout_s=30.0)
     sid = started["session"]
     out = {"session": sid, "node": lights, "steps": started["steps"]}
     if not wait:

@@ -27,11 +27,20 @@ from .common import fail, resolve_launch_file
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="simulated capture end to end: maps, figure, accuracy (what `make demo` runs)")
-    p.add_argument("--out", default="captures", help="output folder (default: ./captures)")
+    p.add_argument("what", nargs="?", default="capture", choices=["capture", "calibration"],
+                   help="capture (default): one session, maps, figure; calibration: calibrate a simulated "
+                        "perturbed rig end to end (tools/verbs/demo_calibration.py)")
+    p.add_argument("--out", default=None, help="output folder (default: ./captures, ./calibration-demo)")
     p.add_argument("--scene", default="orange", help="simulator scene (orange, chart, sphere, ...)")
     p.add_argument("--pattern-set", default="isotropic", choices=["isotropic", "anisotropic"])
     p.add_argument("--resolution", type=int, default=512, help="simulated camera width and height")
     p.add_argument("--timeout", type=float, default=600.0)
+    c = p.add_argument_group("calibration")
+    c.add_argument("--views", type=int, default=12, help="ChArUco board views")
+    c.add_argument("--width", type=int, default=640)
+    c.add_argument("--height", type=int, default=480)
+    c.add_argument("--supersample", type=int, default=3, help="simulator rays per pixel along each axis")
+    c.add_argument("--seed", type=int, default=5, help="which perturbed rig")
     p.set_defaults(func=run)
 
 
@@ -43,8 +52,12 @@ def run(args) -> int:
     from tools.client import GraphError
     from .capture import capture
 
+    if args.what == "calibration":
+        from . import demo_calibration
+        args.out = args.out or "calibration-demo"
+        return demo_calibration.run(args)
     t_start = time.monotonic()
-    out = Path(args.out).resolve()
+    out = Path(args.out or "captures").resolve()
     out.mkdir(parents=True, exist_ok=True)
     graph_id = f"demo-{secrets.token_hex(3)}"
     launch_file = resolve_launch_file("sim_capture")

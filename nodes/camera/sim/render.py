@@ -99,7 +99,7 @@ def _sample_positions(positions: np.ndarray, center, radius_deg: float) -> np.nd
     dirs = _disc_directions(vec / dist, radius_deg)  # (n, s, 3)
     # a point of the disc's plane through P_k along each sample direction
     cosang = np.einsum("nsc,nc->ns", dirs, vec / dist)
-    return c + dirs * (dist / cosang[..., None])
+    return c + dirs * (dist[:, None, :] / cosang[..., None])  # (n, 1, 1) / (n, s, 1)
 
 
 def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_radius_deg: float = 0.0,
@@ -130,7 +130,7 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
         samples = None
         c = np.asarray(lights.center, dtype=np.float64)
         dist2_c = np.sum((points - c) ** 2, axis=-1).reshape(-1)  # (n*s,)
-        tile_px = min(tile_px, max(256, 2_000_000 // max(points.shape[0] * points.shape[1], 1)))
+        tile_px = min(tile_px, max(64, 150_000 // max(points.shape[0] * points.shape[1], 1)))  # cache-sized tiles
     n_s = (samples if samples is not None else points).shape[1]
     E = (np.repeat(emission[:, lit], n_s, axis=1) / n_s).T.astype(np.float32)  # (n*s, n_e)
     Ec = [(np.repeat(emission[:, lit] * gains_c[:, ch][None, :], n_s, axis=1) / n_s).T.astype(np.float32)

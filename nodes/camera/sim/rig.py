@@ -122,7 +122,16 @@ class SimRig:
         return np.atleast_2d(np.asarray(levels, float)) / full_scale * gains / self.program.scale
 
     def radiance(self, pattern: str, polarization: str, levels: np.ndarray | None = None) -> np.ndarray:
-        """Radiance through the polarizer for a pattern; ``levels`` other than the program's are rendered."""
+        """Radiance through the polarizer for a pattern; ``levels`` other than the program's are rendered.
+        The last one is kept: the exposures of an HDR set photograph the same light."""
+        key = (pattern, polarization, None if levels is None else np.asarray(levels).tobytes())
+        if getattr(self, "_last", None) is not None and self._last[0] == key:
+            return self._last[1]
+        out = self._radiance(pattern, polarization, levels)
+        self._last = (key, out)
+        return out
+
+    def _radiance(self, pattern: str, polarization: str, levels: np.ndarray | None) -> np.ndarray:
         i = self.program.index(pattern)
         if self.D is not None and (levels is None or np.array_equal(levels, self.program.levels[i])):
             D, S = self.D[i], self.S[i]

@@ -182,6 +182,19 @@ def board_views(board: Board, count: int, *, seed: int = 0, max_tilt_deg: float 
     return out
 
 
+def facing(board: Board, eye) -> np.ndarray:
+    """The origin view turned about the subject centre so that the board faces a camera at ``eye``."""
+    T = board.world_from_board()
+    n0 = np.array([0.0, 0.0, 1.0])  # the origin view faces +z
+    n1 = np.asarray(eye, dtype=np.float64) / np.linalg.norm(eye)
+    axis = np.cross(n0, n1)
+    if np.linalg.norm(axis) < 1e-9:
+        return T
+    turn = np.eye(4)
+    turn[:3, :3] = _rotation(axis / np.linalg.norm(axis), float(np.arccos(np.clip(n0 @ n1, -1, 1))))
+    return turn @ T
+
+
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues' formula."""
     k = np.asarray(axis, dtype=np.float64)
