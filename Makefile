@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test install bench soak clean
+.PHONY: demo demo-calibration test install bench soak clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,6 +17,10 @@ install: $(STAMP)
 ## the main job: a simulated capture, end to end, on embedded defaults
 demo: $(STAMP)
 	$(BIN)/lightstage demo
+
+## the whole rig calibration on a simulated perturbed rig (~10 minutes on 2 cores)
+demo-calibration: $(STAMP)
+	$(BIN)/lightstage demo calibration
 
 ## the default test suite (a few minutes on 2 cores)
 test: $(STAMP)

@@ -10,6 +10,7 @@ args:
   scene: {default: fixture, type: str, help: "simulator scene of sessions that name none"}
   pattern_set: {default: isotropic, type: str, help: "the pattern set of ordinary sessions"}
   supersample: {default: 3, type: int, help: "rays per pixel along each axis (sub-pixel targets)"}
+  noise: {default: true, type: bool, help: "the simulated sensor's shot and read noise"}
   output_dir: {default: captures, type: str, help: "maps"}
   recordings: {default: recordings, type: str, help: "where the recorder writes"}
 nodes:
@@ -22,14 +23,15 @@ nodes:
       pattern_set: $(arg pattern_set)
       cameras: [cam0, cam1]
       scene: {name: $(arg scene)}
+      ready_timeout_s: 900  # the simulated cameras render a session's photographs before they are ready
   - name: cam0
     type: camera
     params: {backend: sim, rig: $(arg rig), truth: $(arg truth), supersample: $(arg supersample),
-             exposures: [0.05, 0.0025]}  # a chrome highlight clips 20x over the white ball
+             noise: $(arg noise), exposures: [0.05, 0.0025]}  # a chrome highlight clips 20x over the white ball
   - name: cam1
     type: camera
     params: {backend: sim, rig: $(arg rig), truth: $(arg truth), supersample: $(arg supersample),
-             exposures: [0.05, 0.0025]}  # a chrome highlight clips 20x over the white ball
+             noise: $(arg noise), exposures: [0.05, 0.0025]}  # a chrome highlight clips 20x over the white ball
   - name: separator
     type: separator
   - name: roughness

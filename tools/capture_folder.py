@@ -11,6 +11,11 @@ A folder holds the images (16-bit PNG or TIFF, or float EXR, all linear) and
     layout: even                    # generated (even[:N], latlong[:RxP], fibonacci[:N]) or a file next to
                                     # the manifest (.csv / .json, see messages/layouts.py)
     layout_hash: 360795d17ac8060e   # optional: checked against the layout
+    rig: rig.yaml                   # optional, a file in the folder (lightstage calibrate): decode on its
+                                    # measured layout (then `layout:` may be left out: the levels were
+                                    # compiled for the rig), its leaks, lens distortion and colour balance
+    emission:                       # optional, a foreign rig's own drive: what each LED emitted per pattern
+      full: [0.021, 0.020, ...]     # (one number per LED, relative units); the decoder inverts exactly this
     pattern_set: isotropic          # or `patterns: [full, x, y, z, q0, q1, q2]`
     bit_depth: 16                   # LED drive resolution the patterns were shown at (8 or 16)
     calibration: {specular_leak: 0.0, diffuse_leak: 0.0}
@@ -66,6 +71,8 @@ class CaptureFolder:
     scene: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     saturated_pixels: dict[str, int] = field(default_factory=dict)
+    rig: object = None  # messages.rig.Rig, when the manifest names one
+    emission: np.ndarray | None = None  # (patterns, LEDs), when the manifest gives it
 
 
 def _manifest_path(folder: Path) -> Path:
@@ -105,8 +112,8 @@ def read_image(path: Path) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-MANIFEST_KEYS = ("format", "session", "camera", "layout", "layout_hash", "pattern_set", "patterns", "bit_depth",
-                 "calibration", "camera_model", "defaults", "scene", "frames")
+MANIFEST_KEYS = ("format", "session", "camera", "layout", "layout_hash", "rig", "emission", "pattern_set", "patterns",
+                 "bit_depth", "calibration", "camera_model", "defaults", "scene", "frames")
 FRAME_KEYS = ("file", "pattern", "polarization", *FRAME_FIELDS)
 
 
@@ -173,12 +180,25 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
             path_component(camera, "camera")
         except UnsafeName as exc:
             raise ManifestError(f"{where}:{doc.line('camera')}: camera: {exc}") from None
-        spec = doc.take("layout", str)
-        lpath = folder / spec
-        try:
-            layout = layout_from_spec(str(inside(folder, spec)) if lpath.exists() else spec)
-        except (LayoutError, UnsafeName, ValueError) as exc:
-            raise ManifestError(f"{where}:{doc.line('layout')}: layout {spec!r}: {exc}") from None
+        rig = None
+        if "rig" in doc:
+            from messages.rig import RigError, load_rig
+            name = doc.take("rig", str)
+            try:
+                rig = load_rig(inside(folder, name))
+            except (RigError, UnsafeName) as exc:
+                raise ManifestError(f"{where}:{doc.line('rig')}: rig: {exc}") from None
+        if "layout" in doc or rig is None:
+            spec = doc.take("layout", str)
+            lpath = folder / spec
+            try:
+                layout = layout_from_spec(str(inside(folder, spec)) if lpath.exists() else spec)
+            except (LayoutError, UnsafeName, ValueError) as exc:
+                raise ManifestError(f"{where}:{doc.line('layout')}: layout {spec!r}: {exc}") from None
+        else:
+            spec, layout = "rig", rig.layout()
+        if rig is not None and rig.n != layout.n:
+            raise ManifestError(f"{where}:{doc.line('rig')}: the rig has {rig.n} lights, the layout {layout.n}")
         layout_hash = doc.take("layout_hash", str, default=None)
         if layout_hash is not None and layout_hash != layout.hash:
             raise ManifestError(f"{where}:{doc.line('layout_hash')}: layout {spec!r} has hash {layout.hash}, the "
@@ -199,8 +219,18 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
         except PatternError as exc:
             raise ManifestError(f"{where}:{doc.line('pattern_set')}: {exc}") from None
         bit_depth = doc.take("bit_depth", int, choices=(8, 16))
+        emission = None
+        if "emission" in doc:
+            em = doc.sub("emission").expect(*patterns)
+            rows = []
+            for p in patterns:
+                row = em.take(p, list, length=layout.n, minimum=0.0, maximum=1e9)
+                rows.append([float(x) for x in row])
+            em.finish()
+            emission = np.asarray(rows, dtype=np.float64)
         cal_doc = doc.sub("calibration", default_empty=True)
-        calibration = {k: cal_doc.take(k, float, default=0.0, minimum=0.0, maximum=0.5)
+        rig_leaks = rig.leaks().get(camera, {}) if rig is not None else {}
+        calibration = {k: cal_doc.take(k, float, default=float(rig_leaks.get(k, 0.0)), minimum=0.0, maximum=0.5)
                        for k in ("specular_leak", "diffuse_leak")}
         cal_doc.finish()
         cam = doc.sub("camera_model")
@@ -235,7 +265,8 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
         scene = to_python(scene_doc.node) if scene_doc is not None else {}
         frame_docs = [doc.doc_at("frames", i, n) for i, n in doc.items_list("frames")]
         doc.finish()
-        out = CaptureFolder(folder, session, camera, layout, patterns, bit_depth, K, pose, calibration, [], [], scene)
+        out = CaptureFolder(folder, session, camera, layout, patterns, bit_depth, K, pose, calibration, [], [], scene,
+                            rig=rig, emission=emission)
         seen = set()
         first = None
         for i, fd in enumerate(frame_docs):
@@ -454,10 +485,17 @@ def process_folder(folder: Path, out_root: Path | None, *, workers: int | None =
                                 f"{exc}") from None
         frames[pattern] = sep
         noise, units = sep.noise, sep.units
+    rig = cap.rig
+    distortion = []
+    if rig is not None and cap.camera in rig.cameras:
+        distortion = list(rig.cameras[cap.camera].distortion)
     info = SessionInfo(session=cap.session, camera=cap.camera, layout=cap.layout, patterns=cap.patterns,
                        bit_depth=cap.bit_depth, K=cap.K, pose=cap.pose, noise=noise or {}, units=units,
                        extra={"source_folder": str(Path(folder).resolve()), "warnings": cap.warnings,
                               "saturated_by_file": cap.saturated_pixels, "calibration": cap.calibration,
-                              "scene": cap.scene, "backend": "sim" if cap.scene else "folder"})
+                              "scene": cap.scene, "backend": "sim" if cap.scene else "folder",
+                              "rig": rig.describe() if rig is not None else {}},
+                       distortion=distortion, decode_layout=rig.layout() if rig is not None else None,
+                       channel_balance=rig.channel_balance() if rig is not None else None, emission=cap.emission)
     result, sidecar = process(info, frames, out_root=out_root, workers=workers)
     return result, sidecar, cap

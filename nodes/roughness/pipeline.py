@@ -3,6 +3,7 @@ roughness node and of ``lightstage process``."""
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,7 +13,7 @@ import numpy as np
 from messages.layouts import Layout
 from messages.names import check_session_id, inside, path_component
 from messages.types import worse_linearity
-from messages.patterns import compile_program, program_from_levels
+from messages.patterns import compile_program, program_from_emission, program_from_levels
 from .estimate import Capture, MapsResult, estimate_maps
 from .lut import LUT_VERSION, get_lut
 from .mapfiles import write_maps
@@ -36,17 +37,26 @@ class SessionInfo:
     decode_layout: Layout | None = None
     #: per colour channel, the full pattern's emission relative to its mono one (messages.rig.Rig.channel_balance)
     channel_balance: list | None = None
+    #: (patterns, LEDs) what each LED emitted per pattern, when a foreign rig says so: decoded exactly
+    emission: np.ndarray | None = None
 
 
 _PROGRAMS: dict[tuple, tuple] = {}
 
 
-def program_and_lut(layout: Layout, patterns, bit_depth: int, decode_layout: Layout | None = None):
-    """Program (the levels compiled for ``layout``, decoded on ``decode_layout`` if given) and its lookup
-    table, kept in memory across sessions."""
+def program_and_lut(layout: Layout, patterns, bit_depth: int, decode_layout: Layout | None = None,
+                    emission: np.ndarray | None = None):
+    """Program (the levels compiled for ``layout``, decoded on ``decode_layout`` if given, or exactly the
+    ``emission`` a foreign rig showed) and its lookup table, kept in memory across sessions."""
     target = decode_layout if decode_layout is not None else layout
-    key = (layout.hash, target.hash, tuple(patterns), bit_depth)
+    shown = None if emission is None else np.asarray(emission, dtype=np.float64)
+    key = (layout.hash, target.hash, tuple(patterns), bit_depth,
+           None if shown is None else hashlib.sha256(shown.tobytes()).hexdigest())
     if key not in _PROGRAMS:
+        if shown is not None:
+            prog = program_from_emission(target, patterns, shown, bit_depth=bit_depth)
+            _PROGRAMS[key] = (prog, get_lut(prog, target))
+            return _PROGRAMS[key]
         prog = compile_program(layout, patterns, bit_depth)
         if target.hash != layout.hash:
             if target.n != layout.n:
@@ -64,7 +74,7 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     separator's ``Separated`` (``specular``, ``diffuse`` and ``saturated`` are used).
     """
     t0 = time.monotonic()
-    program, lut = program_and_lut(info.layout, info.patterns, info.bit_depth, info.decode_layout)
+    program, lut = program_and_lut(info.layout, info.patterns, info.bit_depth, info.decode_layout, info.emission)
     decoded_on = info.decode_layout if info.decode_layout is not None else info.layout
     sat = None
     for f in frames.values():

@@ -4,7 +4,8 @@ The simulator renders the targets with the perturbed rig (LEDs up to 3 deg off n
 gains +-30 % with a 5 % colour tint, two dead LEDs, lens distortion, cameras off their nominal intrinsics
 and poses, leaky polarizers); the solvers see only the photographs and the nominal rig. The bounds are
 the values measured at this configuration (in the comments) with a margin of about a third, so a
-regression fails: the issue's targets are met where the comments say so.
+regression fails. Highlights are photographed with two exposures merged (a chrome highlight clips 20x over
+the white ball; clipped, the lights come out 0.26 deg off instead of 0.07).
 """
 
 import numpy as np
@@ -96,9 +97,9 @@ def test_light_directions_from_chrome_balls(fixture_shots):
     err = _angle(res.directions[m], truth.directions[m])
     before = _angle(nominal.directions[m], truth.directions[m])
     assert np.median(before) > 1.0  # the nominal layout is really off
-    assert np.median(err) < 0.15  # measured 0.11 (target 0.1)
-    assert np.max(err) < 0.8  # measured 0.6 on LEDs seen by one ray near a ball's limb (target 0.3)
-    assert res.fixture_shift_mm < 2.0 and np.nanmedian(res.residual_px[m]) < 0.05
+    assert np.median(err) < 0.1  # measured 0.074 (the issue's target: 0.1)
+    assert np.max(err) < 0.3  # measured 0.171 (target 0.3)
+    assert res.fixture_shift_mm < 1.0 and np.nanmedian(res.residual_px[m]) < 0.02  # measured 0.11 mm, 0.007 px
 
 
 def test_swapped_channels_are_reported(fixture_shots):
@@ -118,16 +119,16 @@ def test_gains_dead_leds_and_leaks(fixture_shots):
                      subject_center=nominal.center)
     assert np.array_equal(np.flatnonzero(gr.dead), np.flatnonzero(~truth.present))
     ok = gr.measured & ~gr.dead
-    assert ok.sum() >= 0.75 * nominal.n
+    assert ok.sum() >= 0.7 * nominal.n  # measured 45 of 60 (58 alive; the rest light too little of the ball)
     true_gains = truth.channel_gains[ok] / truth.channel_gains[ok].mean(axis=0)
     err = np.abs(gr.channel_gains[ok] / true_gains - 1)
-    assert np.median(err) < 0.005  # measured 0.002 (target 0.01)
-    assert np.max(err) < 0.025  # measured 0.017
+    assert np.median(err) < 0.003  # measured 0.0011
+    assert np.max(err) < 0.0125  # measured 0.0095 (target 0.01)
     chrome = [(centers[j], s.radius) for j, s in fx.of_kind("chrome")]
     leaks = leaks_of(shots[("full", "cross")], shots[("full", "parallel")], g, chrome, (centers[i], white.radius))
     tc = truth.cameras["cam0"]
-    assert abs(leaks["specular_leak"] - tc.specular_leak) < 0.005
-    assert abs(leaks["diffuse_leak"] - tc.diffuse_leak) < 0.005
+    assert abs(leaks["specular_leak"] - tc.specular_leak) < 0.001  # measured 4e-5 (target 0.005)
+    assert abs(leaks["diffuse_leak"] - tc.diffuse_leak) < 0.001  # measured 4e-7
 
 
 def test_cameras_from_charuco_views():

@@ -228,3 +228,77 @@ def test_bad_manifest_fields(small):
         load_folder(small)
     proc = cli("process", str(small), check=False)
     assert proc.returncode == 2 and "camera_model.pose: needs 16 values" in proc.stderr
+
+
+# ------------------------------------------------------------------ a measured rig, a foreign rig's emission
+
+def _foreign_folder(folder, world_layout, lights, sent_levels=None, believed=LAYOUT):
+    """A capture folder of a sphere lit by ``world_layout`` (the lights as they are) with the levels compiled
+    for ``believed`` (or ``sent_levels``, pattern -> levels, what the rig really drove)."""
+    from nodes.camera.sim.rig import SimTruth
+
+    patterns = pattern_set("isotropic")
+    cam = SimCamera(64, 64)
+    sim = SimRig("foreign", "cam0", cam, believed, patterns, 16, {"name": "sphere"}, SENSOR,
+                 SimTruth(world_layout, lights))
+    shots = [(pat, pol, sim.photograph(step, 0, pat, pol, None if sent_levels is None else sent_levels[pat]),
+              {"exposure_s": SENSOR.exposure_s, "gain": SENSOR.gain, "black_level": SENSOR.black_level,
+               "white_level": SENSOR.white_level})
+             for step, (pol, pat) in enumerate((pol, pat) for pol in ("cross", "parallel") for pat in patterns)]
+    write_folder(folder, shots, session="foreign", camera="cam0", layout="even", layout_hash=LAYOUT.hash,
+                 patterns=list(patterns), bit_depth=16, intrinsics=cam.K, pose=cam.pose,
+                 radiance_scale=SENSOR.radiance_scale, noise=SENSOR.noise_model(), scene={"name": "sphere"})
+    return sim.scene, patterns
+
+
+def _errors(folder, scene, edit_fn=None):
+    if edit_fn:
+        edit(folder, edit_fn)
+    result, side, _ = process_folder(folder, None)
+    maps = result.maps
+    v = maps["valid"].astype(bool) & scene.mask
+    sig = (np.linalg.norm(maps["specular_normal"], axis=-1) > 0.5) & scene.mask  # estimated, valid or not
+    return (float(np.nanmedian(np.abs(maps["beckmann_m"][sig] / scene.m1[sig] - 1))),
+            float(np.median(angle(maps["specular_normal"][sig], scene.normal[sig]))),
+            float(v.sum() / scene.mask.sum())), side
+
+
+def test_manifest_rig_decodes_on_the_measured_layout(tmp_path):
+    """LEDs up to 3 deg off the layout on paper, gains 30 % off, two dead; the patterns compiled for the
+    measured rig file (what the light controller does with `rig:`). With the rig file in the manifest the
+    folder decodes on the measured layout (the sidecar says which rig); decoded on the paper layout instead,
+    the compensated patterns are nearly as good (measured: m 1.7 % vs 1.3 %, normals 0.29 deg both): what
+    calibration buys is mostly in compiling the patterns (``lightstage demo calibration`` shows the graph)."""
+    from messages.rig import from_layout
+    from nodes.camera.sim.perturb import perturbed_rig
+    from nodes.camera.sim.render import Lights
+
+    truth = perturbed_rig(from_layout(LAYOUT), seed=3, cameras=False)
+    lights = Lights(None, tuple(truth.center), truth.channel_gains)  # distant: the sphere is 1 m across
+    scene, _ = _foreign_folder(tmp_path / "c", truth.layout(), lights, believed=truth.layout())
+    truth.save(tmp_path / "c" / "rig.yaml")
+    paper, _ = _errors(tmp_path / "c", scene)
+    measured, side = _errors(tmp_path / "c", scene,
+                             lambda m: (m.pop("layout"), m.pop("layout_hash"), m.update(rig="rig.yaml")))
+    assert side["rig"]["hash"] == truth.hash and side["layout_hash"] == truth.layout().hash
+    assert measured[0] < 0.02 and measured[1] < 0.4 and measured[2] > 0.6  # measured 1.3 %, 0.30 deg, 72 %
+    assert measured[0] < paper[0]
+
+
+def test_manifest_emission_decodes_a_foreign_rigs_own_drive(tmp_path):
+    """A foreign rig drives the patterns through its own curve (levels^1.3, as PWM drivers with a gamma do):
+    decoded as if it had shown the levels it was given, the maps are far off; with its `emission:` table
+    much less so (a bent gradient is not the gradient: the three-pattern decoder recovers what it can)."""
+    from messages.patterns import compile_program
+    from nodes.camera.sim.render import Lights
+
+    patterns = pattern_set("isotropic")
+    prog = compile_program(LAYOUT, patterns, 16)
+    bent = np.rint((prog.levels / 65535.0) ** 1.3 * 65535).astype(np.uint16)
+    scene, _ = _foreign_folder(tmp_path / "c", LAYOUT, Lights(), {p: bent[i] for i, p in enumerate(patterns)})
+    shown = bent / 65535.0 * LAYOUT.gains / prog.scale
+    assumed, _ = _errors(tmp_path / "c", scene)
+    exact, _ = _errors(tmp_path / "c", scene, lambda m: m.update(emission={p: shown[i].tolist()
+                                                                            for i, p in enumerate(patterns)}))
+    # measured: assumed m 28 %, normals 8.2 deg; with the emission 11 %, 2.0 deg
+    assert exact[0] < assumed[0] / 2 and exact[1] < assumed[1] / 3

@@ -4,8 +4,8 @@ The fixture's shape is known exactly (balls of known radius on a board the
 maps' diffuse albedo shows), so a session of it, processed like any capture,
 measures the rig end to end:
 
-* chrome balls: the specular normal against the sphere's normal (light
-  directions, camera pose all enter it);
+* chrome balls: the specular normal against the sphere's normal (reported
+  only: a mirror is below the lighting resolution, see :data:`INFORMATION`);
 * the white ball: the diffuse normal against the sphere's (gains: an LED
   brighter than the rig file says pulls the diffuse normal towards it), the
   spread of its diffuse albedo over the ball (gain errors shade it) and of
@@ -34,12 +34,14 @@ import numpy as np
 from messages.targets import Fixture
 from .fixture import CameraGeometry, ball_pixels, locate
 
-BOUNDS = {
-    "chrome_normal_median_deg": 0.5,
-    "white_normal_median_deg": 2.0,
-    "white_albedo_spread": 0.05,  # quartile spread / median of the diffuse albedo over the ball
-    "white_colour_spread": 0.03,  # largest channel's deviation from the mean channel, relative
+BOUNDS = {  # calibrated simulated rig (demo calibration): 0.37-0.47 deg, 0.45 %, 0.25 %; nominal: 1.4-3.0 deg, 3 %
+    "white_normal_median_deg": 1.0,
+    "white_albedo_spread": 0.015,  # quartile spread / median of the diffuse albedo over the ball
+    "white_colour_spread": 0.01,  # largest channel's deviation from the mean channel, relative
 }
+# Reported, not judged: a mirror is far below the lighting resolution of ~150 LEDs, its specular normals snap
+# to LED half vectors by degrees (README, Limits), calibrated or not.
+INFORMATION = ("chrome_normal_median_deg", "chrome_normal_p90_deg")
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:

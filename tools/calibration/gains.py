@@ -102,7 +102,8 @@ def solve_gains(images: dict[str, dict[int, np.ndarray]], cams: dict[str, Camera
             rss += float(np.sum((img - s[:, None] * raw[k][None, :]) ** 2))
         resid[k] = np.sqrt(rss / max(tot, 1e-300))
     measured = np.all(np.isfinite(raw), axis=1)
-    mono = np.where(measured, np.nanmean(raw, axis=1), np.nan)
+    mono = np.full(n, np.nan)
+    mono[measured] = raw[measured].mean(axis=1)
     level = np.nanmedian(mono[measured]) if measured.any() else 0.0
     dead = measured & (mono < DEAD_FRACTION * level)
     weak = measured & ~dead & (mono < WEAK_FRACTION * level)

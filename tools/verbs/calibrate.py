@@ -309,6 +309,12 @@ def _solve_lights(rig, target, recording, session, args):
     res = solve_lights(images, cams, target, T, nominal, rig_center=rig.center, rig_radius=rig.radius,
                        subject_center=rig.center, corners=corners)
     summary = {"fixture": located, **res.summary()}
+    clipped = sum(int(sat.any()) for c in cams for (p, pol), sat in shots.cameras[c].saturated.items()
+                  if pol == "parallel" and p.startswith("led:"))
+    if clipped:  # a clipped lobe's centroid moves: ~0.25 deg on the simulated rig
+        summary["notes"] = summary["notes"] + [
+            f"{clipped} one-light photographs clip (chrome highlights): photograph with an exposure set "
+            f"(the cameras' `exposures: [long, long / 20]`) for directions to 0.1 deg"]
     rig = rig.with_lights(positions=res.positions)
     return rig.with_calibration("lights", summary), summary
 

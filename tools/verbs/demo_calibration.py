@@ -8,9 +8,11 @@
 3. on ``launch/calibration_sim.yaml``: ``calibrate cameras``, ``lights``,
    ``gains``, ``leaks``, each through the CLI as a lab runs them;
 4. the calibrated and the nominal rig files, each on a fresh graph: ``calibrate
-   check`` and the maps of a small test patch against the simulator's ground
-   truth; and, as the floor no calibration can beat, the truth rig file itself
-   (what is left is the estimator's own error and the parallax within the patch).
+   check`` and the maps of a small test sphere against the simulator's ground
+   truth, with the sensor's noise and without; and, as the floor no calibration
+   can beat, the truth rig file itself (what is left is the estimator's own
+   error on this irregular layout, the sensor's noise and the parallax within
+   the sphere).
 
 Prints one JSON line: what each calibration measured against the truth, and
 the maps of both rig files side by side.
@@ -96,10 +98,13 @@ def run(args) -> int:
     perturbed_rig(nominal, seed=args.seed).save(truth_path)
     shutil.copy(nominal_path, rig_path)
     say(f"nominal rig {nominal_path.name}, simulated truth {truth_path.name} (seed {args.seed})")
-    common = [f"truth:={truth_path}", f"supersample:={args.supersample}", f"recordings:={out / 'recordings'}"]
+    common = [f"truth:={truth_path}", f"recordings:={out / 'recordings'}"]
+    fine = [f"supersample:={args.supersample}"]  # sub-pixel targets: board corners, highlights
+    coarse = ["supersample:=2"]  # the check and the test sphere
     steps = {}
     try:
-        with Graph(out, "calibrate", [f"rig:={rig_path}", f"output_dir:={out / 'maps-calibrating'}", *common]) as g:
+        with Graph(out, "calibrate", [f"rig:={rig_path}", f"output_dir:={out / 'maps-calibrating'}", *common,
+                                      *fine]) as g:
             say("cameras: ChArUco board views")
             steps["cameras"] = _cli("calibrate", "cameras", rig_path, "--graph", g.id, "--views", args.views)
             say("lights: the fixture under each LED (this is the long one)")
@@ -108,18 +113,23 @@ def run(args) -> int:
         for verb in ("gains", "leaks"):
             say(f"{verb}: from the same recording")
             steps[verb] = _cli("calibrate", verb, rig_path, "--recording", rec)
+        from .capture import capture
+        test_setup = {"pattern_set": "isotropic", "polarizations": ["cross", "parallel"], "scene": TEST_SCENE}
         results = {}
         for label, path in (("calibrated", rig_path), ("nominal", nominal_path), ("truth", truth_path)):
             say(f"{label} rig file: check and a test sphere")
-            with Graph(out, label, [f"rig:={path}", f"output_dir:={out / ('maps-' + label)}", *common]) as g:
+            with Graph(out, label, [f"rig:={path}", f"output_dir:={out / ('maps-' + label)}", *common,
+                                    *coarse]) as g:
                 check = _cli("calibrate", "check", path, "--graph", g.id, "-o", out / f"check-{label}.json") \
                     if label != "truth" else None
-                from .capture import capture
-                cap = capture(g.client, maps=True, timeout_s=args.timeout,
-                              setup={"pattern_set": "isotropic", "polarizations": ["cross", "parallel"],
-                                     "scene": TEST_SCENE})
+                cap = capture(g.client, maps=True, timeout_s=args.timeout, setup=test_setup)
+            # and noise-free, as the accuracy table is measured: what is left is the rig file's doing
+            with Graph(out, label + "-clean", [f"rig:={path}", f"output_dir:={out / ('maps-clean-' + label)}",
+                                               *common, *coarse, "noise:=false"]) as g:
+                clean = capture(g.client, maps=True, timeout_s=args.timeout, setup=test_setup)
             results[label] = {"check": _check_summary(check) if check else None,
-                              "test_patch": _patch_accuracy(cap, truth_path)}
+                              "test_sphere": _patch_accuracy(cap, truth_path),
+                              "test_sphere_noise_free": _patch_accuracy(clean, truth_path)}
     except (RuntimeError, subprocess.TimeoutExpired, OSError) as exc:
         return fail(f"demo calibration failed: {exc}")
     from tools.client import GraphError  # noqa: F401  (raised through capture)
@@ -145,7 +155,7 @@ def _angle(a, b):
 
 
 def _patch_accuracy(cap: dict, truth_path: Path) -> dict:
-    """Maps of the test patch against the simulator's ground truth, per camera (in the true camera)."""
+    """Maps of the test sphere against the simulator's ground truth, per camera (in the true camera)."""
     from messages.rig import load_rig
     from nodes.camera.sim.scenes import SimCamera, make_scene
     from nodes.roughness.mapfiles import read_maps

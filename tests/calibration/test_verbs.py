@@ -1,0 +1,81 @@
+"""`lightstage calibrate ...` through a real graph: recipes captured by the light controller, recorded,
+split off by the recorder, solved into the rig file; and the errors an operator meets."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from messages.rig import load_rig
+from nodes.camera.sim.perturb import perturbed_rig
+from tests.conftest import ROOT
+
+
+def cli(*args, check=True):
+    proc = subprocess.run([sys.executable, "-m", "tools.cli", *map(str, args)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"lightstage {' '.join(map(str, args))} -> {proc.returncode}\n{proc.stderr}")
+    return proc
+
+
+@pytest.fixture
+def rigs(tmp_path):
+    rig = tmp_path / "rig.yaml"
+    cli("calibrate", "init", rig, "--layout", "even:60", "--camera", "cam0", "--size", "640x480",
+        "--focal-px", "1600", "--eye", "0,0,1")
+    truth = tmp_path / "truth.yaml"
+    perturbed_rig(load_rig(rig), seed=2).save(truth)
+    return rig, truth
+
+
+def test_init_writes_a_rig_file_and_refuses_to_overwrite(rigs):
+    rig, _ = rigs
+    r = load_rig(rig)
+    assert r.n == 60 and list(r.cameras) == ["cam0"] and r.cameras["cam0"].intrinsics[0] == 1600
+    out = cli("calibrate", "init", rig, check=False)
+    assert out.returncode == 2 and "exists" in out.stderr
+
+
+def test_cameras_through_a_graph(launch, rigs, tmp_path):
+    """Five board views captured, recorded, split off and solved: the rig file gets the measured camera."""
+    rig, truth = rigs
+    la = launch(f"""
+        nodes:
+          - {{name: lights, type: light_controller, required: true,
+             params: {{backend: sim, rig: "{rig}", cameras: [cam0], scene: {{name: fixture}}}}}}
+          - {{name: cam0, type: camera,
+             params: {{backend: sim, rig: "{rig}", truth: "{truth}", supersample: 2}}}}
+          - {{name: recorder, type: recorder, params: {{output_dir: "{tmp_path / 'rec'}"}}}}
+        """)
+    client = la.wait_ready(60)
+    out = cli("calibrate", "cameras", rig, "--graph", client.info["graph_id"], "--views", "5")
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["views"] == 5 and res["cameras"]["cam0"]["rms_px"] < 0.3
+    got, want = load_rig(rig).cameras["cam0"], load_rig(truth).cameras["cam0"]
+    nominal_err = abs(1600 / want.intrinsics[0] - 1)
+    assert abs(got.intrinsics[0] / want.intrinsics[0] - 1) < nominal_err / 3  # measured, not nominal
+    assert load_rig(rig).calibrations["cameras"]["views"] == 5
+    # the recording it solved from is complete, and solving again from it gives the same camera
+    again = cli("calibrate", "cameras", rig, "--recording", res["recording"], "-o", tmp_path / "again.yaml")
+    assert np.allclose(load_rig(tmp_path / "again.yaml").cameras["cam0"].intrinsics, got.intrinsics)
+    assert json.loads(again.stdout)["views"] == 5
+    # the graph's ordinary sessions still work after the split
+    assert "recorder" in [n["name"] for n in client.request("nodes")]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["gains", "{rig}", "--recording", "{missing}"], "calibrate the lights first"),
+    (["lights", "{rig}"], "give either --graph"),
+    (["lights", "{missing}", "--recording", "x.mcap"], "cannot read the rig file"),
+    (["lights", "{rig}", "--recording", "{missing}"], "no such recording"),
+])
+def test_operator_errors_are_named(rigs, tmp_path, args, message):
+    rig, _ = rigs
+    args = [a.format(rig=rig, missing=tmp_path / "nope.mcap") for a in args]
+    out = cli("calibrate", *args, check=False)
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
