@@ -24,6 +24,7 @@ nodes:
       cameras: [cam0, cam1]
       scene: {name: $(arg scene)}
       ready_timeout_s: 900  # the simulated cameras render a session's photographs before they are ready
+      frame_timeout_s: 300  # ... or, for long sessions, each when it is taken (all 156 LEDs at 3 x 3 rays a pixel)
   - name: cam0
     type: camera
     params: {backend: sim, rig: $(arg rig), truth: $(arg truth), supersample: $(arg supersample),

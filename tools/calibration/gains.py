@@ -74,33 +74,24 @@ def solve_gains(images: dict[str, dict[int, np.ndarray]], cams: dict[str, Camera
     raw = np.full((n, channels), np.nan)
     resid = np.full(n, np.nan)
     for k in range(n):
-        num, den, rss, tot = np.zeros(channels), 0.0, 0.0, 0.0
-        lit_px = vis_px = 0
+        # (shading, pixel values) of every camera that photographed LED k, away from the ball's limb
+        samples = []
         for c, per_led in images.items():
-            if k not in per_led:
-                continue
-            b = pix[c]
-            use = b.cos_view > np.cos(np.radians(MAX_VIEW_DEG))
-            s = shading(b, positions[k], subject_center)[use]
-            img = per_led[k].reshape(-1, channels)[b.index[use]].astype(np.float64)
-            vis_px += int(use.sum())
-            lit_px += int(np.sum(s > 0))
-            num += s @ img
-            den += float(s @ s)
-            tot += float(np.sum(img * img))
-        if den <= 0 or lit_px < MIN_LIT_FRACTION * max(vis_px, 1):
+            if k in per_led:
+                b = pix[c]
+                use = b.cos_view > np.cos(np.radians(MAX_VIEW_DEG))
+                samples.append((shading(b, positions[k], subject_center)[use],
+                                per_led[k].reshape(-1, channels)[b.index[use]].astype(np.float64)))
+        if not samples:
             continue
-        raw[k] = num / den
-        # residual of the fit, over every camera's pixels
-        for c, per_led in images.items():
-            if k not in per_led:
-                continue
-            b = pix[c]
-            use = b.cos_view > np.cos(np.radians(MAX_VIEW_DEG))
-            s = shading(b, positions[k], subject_center)[use]
-            img = per_led[k].reshape(-1, channels)[b.index[use]].astype(np.float64)
-            rss += float(np.sum((img - s[:, None] * raw[k][None, :]) ** 2))
-        resid[k] = np.sqrt(rss / max(tot, 1e-300))
+        s = np.concatenate([a for a, _ in samples])
+        img = np.concatenate([v for _, v in samples])
+        den = float(s @ s)
+        if den <= 0 or np.sum(s > 0) < MIN_LIT_FRACTION * max(len(s), 1):
+            continue
+        raw[k] = (s @ img) / den
+        rss = float(np.sum((img - s[:, None] * raw[k][None, :]) ** 2))
+        resid[k] = np.sqrt(rss / max(float(np.sum(img * img)), 1e-300))
     measured = np.all(np.isfinite(raw), axis=1)
     mono = np.full(n, np.nan)
     mono[measured] = raw[measured].mean(axis=1)
