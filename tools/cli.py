@@ -18,9 +18,18 @@ import sys
 VERBS = ["launch", "node", "topic", "capture", "bag", "process", "render", "report", "calibrate", "demo"]
 
 
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("lightstage")
+    except Exception:  # noqa: BLE001  (running from a source tree that was never installed)
+        return "source"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lightstage", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"lightstage {_version()}")
     sub = parser.add_subparsers(dest="noun", metavar="COMMAND")
     for name in VERBS:
         try:

@@ -118,7 +118,7 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     if out_root is not None:
         folder = inside(out_root, check_session_id(info.session), path_component(info.camera, "camera name"))
         sidecar = write_maps(folder, result.maps, sidecar)
-        sidecar["folder"] = str(folder)
+        sidecar["folder"] = str(Path(folder).resolve())  # absolute: the caller's working folder is not the node's
     return result, sidecar
 
 

@@ -302,3 +302,13 @@ def test_manifest_emission_decodes_a_foreign_rigs_own_drive(tmp_path):
                                                                             for i, p in enumerate(patterns)}))
     # measured: assumed m 28 %, normals 8.2 deg; with the emission 11 %, 2.0 deg
     assert exact[0] < assumed[0] / 2 and exact[1] < assumed[1] / 3
+
+
+def test_a_missing_photograph_is_named_not_a_traceback(processed):
+    _, _, _, _, d = processed
+    maps = d / "maps" / "offline" / "cam0"
+    for verb in (["render", str(maps), "--led", "3"], ["report", str(maps)]):
+        out = cli(*verb, "--photo", str(d / "missing.exr"), check=False)
+        assert out.returncode == 2 and "missing.exr: cannot read image" in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr
+    assert cli("--version").stdout.startswith("lightstage ")

@@ -275,6 +275,8 @@ def _solve_cameras(rig, target, recording, session, args):
 
 def _fixture(rig, target, shots):
     """Camera geometries, the fixture's pose located from the ``full`` photographs, the board's corners."""
+    import numpy as np
+
     from tools.calibration.fixture import CameraGeometry, locate_all
 
     cams = {c: CameraGeometry.from_rig(rig, c) for c in shots.cameras if c in rig.cameras}
@@ -283,6 +285,11 @@ def _fixture(rig, target, shots):
                          f"calibrate the cameras first")
     full = {c: shots.cameras[c].image("full", "parallel") for c in cams}
     T, notes, corners = locate_all(full, cams, target)
+    lights = rig.calibrations.get("lights", {})
+    if lights.get("session") == shots.start.session and "fixture_pose" in lights:
+        # the lights calibration refined this session's fixture pose with every highlight (~0.1 mm against
+        # the board's ~0.5 mm): the white ball is where it says
+        T = np.asarray(lights["fixture_pose"], dtype=np.float64).reshape(4, 4)
     return cams, T, notes, corners
 
 
@@ -308,7 +315,8 @@ def _solve_lights(rig, target, recording, session, args):
     images = {c: olat_images(shots.cameras[c], "parallel") for c in cams}
     res = solve_lights(images, cams, target, T, nominal, rig_center=rig.center, rig_radius=rig.radius,
                        subject_center=rig.center, corners=corners)
-    summary = {"fixture": located, **res.summary()}
+    summary = {"fixture": located, **res.summary(), "session": shots.start.session,
+               "fixture_pose": [round(float(x), 9) for x in res.world_from_board.ravel()]}
     clipped = sum(int(sat.any()) for c in cams for (p, pol), sat in shots.cameras[c].saturated.items()
                   if pol == "parallel" and p.startswith("led:"))
     if clipped:  # a clipped lobe's centroid moves: ~0.25 deg on the simulated rig

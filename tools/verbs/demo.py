@@ -36,7 +36,7 @@ def register(sub) -> None:
     p.add_argument("--resolution", type=int, default=512, help="simulated camera width and height")
     p.add_argument("--timeout", type=float, default=600.0)
     c = p.add_argument_group("calibration")
-    c.add_argument("--views", type=int, default=12, help="ChArUco board views")
+    c.add_argument("--views", type=int, default=13, help="ChArUco board views (the origin, then as many facing each camera)")
     c.add_argument("--width", type=int, default=640)
     c.add_argument("--height", type=int, default=480)
     c.add_argument("--supersample", type=int, default=3, help="simulator rays per pixel along each axis")

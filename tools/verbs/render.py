@@ -65,7 +65,10 @@ def run(args) -> int:
     write_png(out / f"{stem}.png", preview("diffuse_albedo", img))
     result = {"rendering": str(out / f"{stem}.exr"), "light": label, "pixels": int(scene.mask.sum())}
     if args.photo:
-        photo = read_image(Path(args.photo)).astype(np.float32)
+        try:
+            photo = read_image(Path(args.photo)).astype(np.float32)
+        except ValueError as exc:  # ManifestError: the file named, and why
+            return fail(f"--photo: {exc}", 2)
         photo = (photo - args.photo_black) / args.photo_dn_per_unit
         if photo.ndim == 2:
             photo = np.repeat(photo[..., None], 3, -1)

@@ -29,7 +29,10 @@ def run(args) -> int:
     photo = None
     if args.photo:
         from tools.capture_folder import read_image
-        photo = read_image(Path(args.photo)).astype("float32")
+        try:
+            photo = read_image(Path(args.photo)).astype("float32")
+        except ValueError as exc:  # ManifestError: the file named, and why
+            return fail(f"--photo: {exc}", 2)
     results = []
     for f in folders:
         out = Path(args.out) / f.name if args.out and len(folders) > 1 else (Path(args.out) if args.out else f)
