@@ -37,6 +37,11 @@ def test_init_writes_a_rig_file_and_refuses_to_overwrite(rigs):
     assert r.n == 60 and list(r.cameras) == ["cam0"] and r.cameras["cam0"].intrinsics[0] == 1600
     out = cli("calibrate", "init", rig, check=False)
     assert out.returncode == 2 and "exists" in out.stderr
+    big = rig.with_name("big.yaml")
+    cli("calibrate", "init", big, "--layout", "even:60", "--radius", "1.5")
+    b = load_rig(big)
+    assert b.radius == 1.5 and np.allclose(np.linalg.norm(b.positions, axis=1), 1.5)
+    assert np.allclose(b.directions, r.directions)
 
 
 def test_cameras_through_a_graph(launch, rigs, tmp_path):

@@ -78,38 +78,49 @@ def from_frames(start: SessionStart, frames) -> SessionShots:
     return SessionShots(start, cams)
 
 
-def read_session(recording: str | Path, session: str | None = None) -> SessionShots:
-    """A session of a recording (default: its only, or last, session)."""
+def read_sessions(recording: str | Path, keep=None) -> dict[str, SessionShots]:
+    """Every session of a recording (or those whose SessionStart ``keep`` accepts), in one pass, in order."""
     from messages.recording import RecordingError, open_recording
-    from messages.wire import DecodeError, decode
+    from messages.wire import DecodeError, decode, decode_header
 
     rec = open_recording(recording)
     starts: dict[str, SessionStart] = {}
-    frames = []
+    frames: dict[str, list] = {}
     for m in rec.messages():
         if m.schema not in ("SessionStart", "Frame"):
             continue
         try:
+            if m.schema == "Frame" and decode_header(m.payload()[0])["session"] not in starts:
+                continue  # a session not kept (or not started): not decoded
             msg, _ = decode([m.topic.encode(), *m.payload()])
         except (RecordingError, DecodeError) as exc:
             raise CalibrationError(f"{recording}: recorded message {m.sequence} does not decode: {exc}") from None
         if isinstance(msg, SessionStart):
-            starts[msg.session] = msg
-        elif session is None or msg.session == session:
-            frames.append(msg)
-    if not starts:
-        raise CalibrationError(f"{recording}: no session recorded")
-    if session is None:
-        session = list(starts)[-1]
-    if session not in starts:
-        raise CalibrationError(f"{recording}: no session {session!r} (has: {', '.join(starts)})")
-    shots = from_frames(starts[session], frames)
+            if keep is None or keep(msg):
+                starts[msg.session] = msg
+                frames.setdefault(msg.session, [])
+        else:
+            frames[msg.session].append(msg)
+    out = {}
+    for sid, start in starts.items():
+        shots = from_frames(start, frames[sid])
+        bad = [c for c, s in shots.cameras.items() if s.linearity == "nonlinear"]
+        if bad:
+            raise CalibrationError(f"session {sid}: camera(s) {', '.join(bad)} deliver nonlinear (tone-mapped) "
+                                   f"photographs: calibrate their response first (lightstage calibrate response)")
+        out[sid] = shots
+    return out
+
+
+def read_session(recording: str | Path, session: str | None = None) -> SessionShots:
+    """A session of a recording (default: its last)."""
+    sessions = read_sessions(recording, None if session is None else (lambda s: s.session == session))
+    if not sessions:
+        raise CalibrationError(f"{recording}: " + ("no session recorded" if session is None else
+                                                   f"no session {session!r}"))
+    shots = sessions[session] if session is not None else list(sessions.values())[-1]
     if not shots.cameras:
-        raise CalibrationError(f"{recording}: session {session} has no photographs")
-    bad = [c for c, s in shots.cameras.items() if s.linearity == "nonlinear"]
-    if bad:
-        raise CalibrationError(f"session {session}: camera(s) {', '.join(bad)} deliver nonlinear (tone-mapped) "
-                               f"photographs: calibrate their response first (lightstage calibrate response)")
+        raise CalibrationError(f"{recording}: session {shots.start.session} has no photographs")
     return shots
 
 

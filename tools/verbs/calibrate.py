@@ -147,6 +147,8 @@ def run_response(args) -> int:
 
 
 def run_init(args) -> int:
+    from dataclasses import replace
+
     import numpy as np
 
     from messages.geometry import look_at_pose
@@ -157,11 +159,7 @@ def run_init(args) -> int:
     if path.exists() and not args.force:
         return fail(f"{path} exists (give --force to overwrite it)", 2)
     try:
-        spec = args.layout if Path(args.layout).exists() or ":" in args.layout else args.layout
-        layout = layout_from_spec(spec)
-        if args.radius is not None:
-            layout = layout_from_spec({"name": args.layout.split(":")[0], "radius": args.radius}) \
-                if not Path(args.layout).exists() else layout
+        layout = layout_from_spec(args.layout)
         cams = {}
         n = len(args.camera)
         for key, values in (("--size", args.size), ("--focal-px", args.focal_px), ("--eye", args.eye)):
@@ -176,6 +174,11 @@ def run_init(args) -> int:
             pose = look_at_pose(np.array(eye), target=np.asarray(layout.subject_offset, float))
             cams[name] = RigCamera(name, (w, h), (f, f, w / 2, h / 2), tuple(pose.ravel()))
         rig = from_layout(layout, cameras=cams)
+        if args.radius is not None:  # the same directions on a sphere of another size
+            if args.radius <= 0:
+                raise ValueError(f"--radius must be > 0, got {args.radius}")
+            c = np.asarray(rig.center)
+            rig = replace(rig, radius=float(args.radius)).with_lights(positions=c + rig.directions * args.radius)
     except (ValueError, LayoutError, RigError) as exc:
         return fail(str(exc), 2)
     rig.save(path)
@@ -226,21 +229,17 @@ def _capture(client, args, rig, target):
 
 
 def _sessions(recording, wanted_set: str):
-    """(session id, SessionShots) of a recording's sessions of a pattern set, in capture order."""
-    from messages.recording import open_recording
-    from tools.calibration.frames import CalibrationError, read_session
+    """(session id, SessionShots) of a recording's sessions of a pattern set (``olat``: any with one-light
+    patterns), in capture order, read in one pass."""
+    from tools.calibration.frames import CalibrationError, read_sessions
 
-    rec = open_recording(recording)
-    starts = [m for m in rec.messages() if m.schema == "SessionStart"]
-    from messages.wire import decode
-    out = []
-    for m in starts:
-        start, _ = decode([m.topic.encode(), *m.payload()])
-        if start.pattern_set == wanted_set or (wanted_set == "olat" and "olat" in start.pattern_set):
-            out.append(start.session)
+    def wanted(start):
+        return start.pattern_set == wanted_set or (wanted_set == "olat" and "olat" in start.pattern_set)
+
+    out = list(read_sessions(recording, wanted).items())
     if not out:
         raise CalibrationError(f"{recording}: no {wanted_set} session")
-    return [(sid, read_session(recording, sid)) for sid in out]
+    return out
 
 
 def _solve_cameras(rig, target, recording, session, args):
