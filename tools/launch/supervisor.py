@@ -66,7 +66,7 @@ class NodeProcess:
     last_stats: dict | None = None
     rebinds: int = 0  # restarts on a new endpoint after a BindFailed
     rebind: bool = False  # it said BindFailed: restart it on a new endpoint
-    restart_pending: str = ""  # how it ended, to tell the others once the new process said hello
+    restart_pending: str = ""  # how it ended, to tell the others once the new process is ready
 
     @property
     def name(self) -> str:
@@ -258,11 +258,6 @@ class Supervisor:
                 continue
             if isinstance(msg, NodeHello):
                 np_.identity = ident
-                if np_.restart_pending:  # a respawned node: the others may hold state it lost
-                    self._broadcast(PeerRestarted(node=np_.name, how=np_.restart_pending,
-                                                  subscribes=sorted({t for ts, _ in np_.gn.subs.values() for t in ts})),
-                                    but=np_.name)
-                    np_.restart_pending = ""
             elif np_.identity != ident:
                 self._refuse(f"{msg.SCHEMA} for node {msg.name!r} from a socket that did not say hello")
                 continue
@@ -288,6 +283,12 @@ class Supervisor:
 
     def _node_ready(self, np_: NodeProcess) -> None:
         np_.ready = True
+        if np_.restart_pending:  # a respawned node, wired again: the others may hold state it lost
+            # (said once it is ready, not at its hello: a session captured again at once must reach it)
+            self._broadcast(PeerRestarted(node=np_.name, how=np_.restart_pending,
+                                          subscribes=sorted({t for ts, _ in np_.gn.subs.values() for t in ts})),
+                            but=np_.name)
+            np_.restart_pending = ""
         if self.graph_ready:
             self._send_control(np_, GraphReady())  # a respawned node
         elif all(p.ready for p in self.procs.values()):
