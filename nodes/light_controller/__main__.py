@@ -246,7 +246,8 @@ class LightController(NodeLogic):
             s = self.session
             return {"busy": s is not None, "session": s.id if s else None, "step": s.step if s else None,
                     "sessions_run": self.sequencer.sessions_run, "device_ok": self.device_ok,
-                    "backend": self.backend.name, "counters": self.backend.counters()}
+                    "backend": self.backend.name, "counters": self.backend.counters(),
+                    "pattern_set": self.params["pattern_set"]}
         if name == "lights_off":
             self._lights_off("requested")
             return {"off": True}

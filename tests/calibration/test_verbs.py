@@ -67,8 +67,9 @@ def test_cameras_through_a_graph(launch, rigs, tmp_path):
     again = cli("calibrate", "cameras", rig, "--recording", res["recording"], "-o", tmp_path / "again.yaml")
     assert np.allclose(load_rig(tmp_path / "again.yaml").cameras["cam0"].intrinsics, got.intrinsics)
     assert json.loads(again.stdout)["views"] == 5
-    # the graph's ordinary sessions still work after the split
-    assert "recorder" in [n["name"] for n in client.request("nodes")]
+    # the recorder goes on in a new file after the split
+    status = client.command("recorder", "status")
+    assert not status["error"] and status["file"] != res["recording"]
 
 
 @pytest.mark.parametrize("args, message", [

@@ -74,11 +74,12 @@ def highlight(image: np.ndarray, ball: BallPixels, cam: CameraGeometry) -> Highl
     row, col = divmod(int(ball.index[k]), w)
     r0, r1 = max(row - WINDOW_PX, 0), min(row + WINDOW_PX + 1, h)
     c0, c1 = max(col - WINDOW_PX, 0), min(col + WINDOW_PX + 1, w)
-    on_ball = np.zeros(h * w, bool)
-    on_ball[ball.index] = True
-    win = np.where(on_ball.reshape(h, w)[r0:r1, c0:c1], grey[r0:r1, c0:c1], 0.0).astype(np.float64)
-    win = np.maximum(win - 0.01 * peak, 0.0)  # what is not the lobe (leak, noise) left out
     rows, cols = np.mgrid[r0:r1, c0:c1]
+    flat = rows * w + cols
+    pos = np.minimum(np.searchsorted(ball.index, flat), len(ball.index) - 1)  # ball.index is sorted
+    on_ball = ball.index[pos] == flat
+    win = np.where(on_ball, grey[r0:r1, c0:c1], 0.0).astype(np.float64)
+    win = np.maximum(win - 0.01 * peak, 0.0)  # what is not the lobe (leak, noise) left out
     total = win.sum()
     uv = np.array([[np.sum(win * (cols + 0.5)) / total, np.sum(win * (rows + 0.5)) / total]])
     ray = rays_at(cam.K, cam.pose, uv, cam.distortion)[0]

@@ -378,11 +378,12 @@ def _check(args, rig, target) -> dict:
     from tools.calibration.check import check_maps
     from tools.calibration.recipes import check_session, run_sessions
     from tools.client import GraphClient
+    from tools.verbs.capture import find_node
 
     folders = [Path(f) for f in args.maps]
     if args.graph:
         client = GraphClient(args.graph)
-        pattern_set = client.command(_lights_node(client), "status").get("pattern_set", "isotropic")
+        pattern_set = client.command(find_node(client, "light_controller", None), "status")["pattern_set"]
         _, results = run_sessions(client, [check_session(pattern_set)], interactive=args.interactive,
                                   timeout_s=args.timeout, maps=True)
         folders += [Path(m["folder"]) for m in results[-1].get("maps", {}).values()]
@@ -390,7 +391,3 @@ def _check(args, rig, target) -> dict:
         raise ValueError("give --graph (capture the fixture now) or --maps FOLDER (its maps)")
     return check_maps(folders, rig, target)
 
-
-def _lights_node(client) -> str:
-    from tools.verbs.capture import find_node
-    return find_node(client, "light_controller", None)

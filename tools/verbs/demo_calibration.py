@@ -79,6 +79,7 @@ class Graph:
 def run(args) -> int:
     from messages.rig import load_rig
     from nodes.camera.sim.perturb import perturbed_rig
+    from tools.client import GraphError
 
     t0 = time.monotonic()
     out = Path(args.out).resolve()
@@ -109,7 +110,7 @@ def run(args) -> int:
             steps["cameras"] = _cli("calibrate", "cameras", rig_path, "--graph", g.id, "--views", args.views)
             say("lights: the fixture under each LED (this is the long one)")
             steps["lights"] = _cli("calibrate", "lights", rig_path, "--graph", g.id)
-        rec, sid = steps["lights"]["recording"], None
+        rec = steps["lights"]["recording"]
         for verb in ("gains", "leaks"):
             say(f"{verb}: from the same recording")
             steps[verb] = _cli("calibrate", verb, rig_path, "--recording", rec)
@@ -130,9 +131,8 @@ def run(args) -> int:
             results[label] = {"check": _check_summary(check) if check else None,
                               "test_sphere": _patch_accuracy(cap, truth_path),
                               "test_sphere_noise_free": _patch_accuracy(clean, truth_path)}
-    except (RuntimeError, subprocess.TimeoutExpired, OSError) as exc:
+    except (RuntimeError, GraphError, subprocess.TimeoutExpired, OSError) as exc:
         return fail(f"demo calibration failed: {exc}")
-    from tools.client import GraphError  # noqa: F401  (raised through capture)
     report = {"demo": "calibration", "folder": str(out), "seed": args.seed,
               "measured_vs_truth": compare_rigs(load_rig(rig_path), nominal, load_rig(truth_path)),
               "maps": results, "steps": {k: {kk: v[kk] for kk in v if kk not in ("rig", "hash")}
