@@ -14,8 +14,17 @@ thus the specular reflectance at normal incidence (F0 of a dielectric:
 * GGX (Trowbridge-Reitz): D = a^2 / (pi (cos^2 t_h (a^2 - 1) + 1)^2)
 
 Shadowing-masking: the V-cavity G of Torrance-Sparrow / Cook-Torrance,
-``min(1, 2 (n.h)(n.v)/(v.h), 2 (n.h)(n.l)/(v.h))``, for Beckmann; Smith's
-separable G for GGX. Fresnel: exact unpolarised dielectric Fresnel.
+``min(1, 2 (n.h)(n.v)/(v.h), 2 (n.h)(n.l)/(v.h))``, by default for Beckmann;
+Smith's separable G = G1(v) G1(l) by default for GGX (exact) and, on request,
+for Beckmann (Walter et al.'s rational approximation of G1); or none (G = 1,
+the bound every shadowing-masking term lies under). Fresnel: exact
+unpolarised dielectric Fresnel at ``ior``, Schlick's approximation with the
+same F0 (``fresnel="schlick"``: F0 + (1 - F0)(1 - cos)^5), or ``fresnel="flat"``
+(F constant, the limit F0 -> 1).
+
+These variants are the *family* the lookup tables are built over (see
+``nodes/roughness/lut.py``): the tables record how much m, the off-specular
+shift and the lobe integral move across it.
 
 Diffuse: Lambert, f_d = rho_d / pi.
 
@@ -75,6 +84,18 @@ def g_vcavity(n_h, n_v, n_l, v_h):
     return np.clip(np.minimum(2 * n_h * n_v / vh, 2 * n_h * n_l / vh), 0.0, 1.0)
 
 
+def _smith_beckmann_g1(n_x, m):
+    """Walter et al. 2007, eq. 27: G1 of Beckmann, a = 1 / (m tan theta), rational in a below 1.6."""
+    c = np.clip(n_x, 1e-12, 1.0)
+    a = c / (np.asarray(m) * np.sqrt(np.maximum(1.0 - c * c, 1e-24)))
+    g = (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a)
+    return np.where(a < 1.6, g, 1.0)
+
+
+def g_smith_beckmann(n_v, n_l, m):
+    return _smith_beckmann_g1(n_v, m) * _smith_beckmann_g1(n_l, m)
+
+
 def _smith_ggx_g1(n_x, alpha):
     c2 = np.clip(n_x, 1e-12, 1.0) ** 2
     return 2.0 / (1.0 + np.sqrt(1.0 + np.asarray(alpha) ** 2 * (1.0 - c2) / c2))
@@ -85,14 +106,17 @@ def g_smith_ggx(n_v, n_l, alpha):
 
 
 MODELS = ("beckmann", "ggx")
+SHADOWING = ("vcavity", "smith", "none")
+FRESNEL = ("dielectric", "schlick", "flat")
 
 
 def torrance_sparrow_cos(n_l, n_v, n_h, v_h, rough1, rough2=None, h_t=None, h_b=None, *,
-                         model="beckmann", ior=DEFAULT_IOR):
+                         model="beckmann", ior=DEFAULT_IOR, shadowing=None, fresnel="dielectric"):
     """f_s * (n.l) for rho_s = 1, from the dot products of the geometry.
 
     ``h_t``, ``h_b`` (half-vector along tangent and bitangent) are needed only
     for anisotropic Beckmann (``rough2`` given). Zero where n.l <= 0 or n.v <= 0.
+    ``shadowing`` None: the model's own (V-cavity for Beckmann, Smith for GGX).
     """
     if model == "beckmann":
         if rough2 is None:
@@ -101,20 +125,37 @@ def torrance_sparrow_cos(n_l, n_v, n_h, v_h, rough1, rough2=None, h_t=None, h_b=
             if h_t is None or h_b is None:
                 raise ValueError("anisotropic Beckmann needs the half vector's tangent components")
             D = beckmann_aniso_ndf(h_t, h_b, n_h, rough1, rough2)
-        G = g_vcavity(n_h, n_v, n_l, v_h)
     elif model == "ggx":
         if rough2 is not None:
             raise ValueError("anisotropic GGX is not part of the model")
         D = ggx_ndf(n_h, rough1)
-        G = g_smith_ggx(n_v, n_l, rough1)
     else:
         raise ValueError(f"unknown specular model {model!r} (known: {MODELS})")
-    F = fresnel_normalised(v_h, ior)
+    shadowing = shadowing or ("vcavity" if model == "beckmann" else "smith")
+    if shadowing == "vcavity":
+        G = g_vcavity(n_h, n_v, n_l, v_h)
+    elif shadowing == "smith":
+        rough = rough1 if rough2 is None else np.sqrt(np.asarray(rough1) * np.asarray(rough2))
+        G = (g_smith_beckmann if model == "beckmann" else g_smith_ggx)(n_v, n_l, rough)
+    elif shadowing == "none":
+        G = 1.0
+    else:
+        raise ValueError(f"unknown shadowing {shadowing!r} (known: {SHADOWING})")
+    if fresnel == "dielectric":
+        F = fresnel_normalised(v_h, ior)
+    elif fresnel == "schlick":
+        f0 = fresnel_dielectric(1.0, ior)
+        F = 1.0 + (1.0 / f0 - 1.0) * (1.0 - np.clip(v_h, 0.0, 1.0)) ** 5
+    elif fresnel == "flat":
+        F = 1.0
+    else:
+        raise ValueError(f"unknown Fresnel {fresnel!r} (known: {FRESNEL})")
     out = D * F * G / (4.0 * np.clip(n_v, 1e-6, None))  # f_s * n.l = D F G / (4 n.v)
     return np.where((n_l > 0) & (n_v > 0), out, 0.0)
 
 
-def specular_cos(l, v, n, rough1, rough2=None, *, tangent=None, model="beckmann", ior=DEFAULT_IOR):
+def specular_cos(l, v, n, rough1, rough2=None, *, tangent=None, model="beckmann", ior=DEFAULT_IOR, shadowing=None,
+                 fresnel="dielectric"):
     """Torrance-Sparrow f_s * (n.l) for rho_s = 1 from unit vectors (..., 3) that broadcast.
 
     ``rough1``/``rough2`` are Beckmann m (or GGX alpha) along the tangent and
@@ -129,7 +170,7 @@ def specular_cos(l, v, n, rough1, rough2=None, *, tangent=None, model="beckmann"
             raise ValueError("anisotropic Beckmann needs a tangent")
         h_t, h_b = dot(h, tangent), dot(h, np.cross(n, tangent))
     return torrance_sparrow_cos(dot(n, l), dot(n, v), dot(n, h), dot(v, h), rough1, rough2, h_t, h_b,
-                                model=model, ior=ior)
+                                model=model, ior=ior, shadowing=shadowing, fresnel=fresnel)
 
 
 def diffuse_cos(l, n):

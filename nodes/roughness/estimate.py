@@ -42,7 +42,7 @@ FLAGS = {
     "no_signal": 2,  # no light came back (background, black)
     "low_signal": 4,  # specular too weak against the noise
     "below_resolution": 8,  # lobe narrower than the LED spacing resolves: sigma aliases, normals snap
-    "inconsistent": 16,  # first and second moments disagree with any symmetric lobe
+    "inconsistent": 16,  # moments disagree with any symmetric lobe, or with every lobe of the tables' family
     "grazing": 32,  # view angle beyond 75 deg: the table and the normal are unreliable
     "out_of_table": 64,  # sigma outside what the table inverts (very rough)
     "nonlinear": 128,  # the photographs were not linear (tone-mapped, gamma): no ratio of them means anything
@@ -59,6 +59,8 @@ LABELS = {
     "sigma": "transverse std of the specular lobe about r (unit-sphere units, ~radians)",
     "beckmann_m": "Beckmann roughness m (RMS slope) from the lookup table",
     "ggx_alpha": "GGX alpha from the lookup table",
+    "m_uncertainty": "half-range of Beckmann m over the tables' lobe family (shadowing, Fresnel, IOR)",
+    "lobe_tail": "tail shape: 0 Beckmann-like, 1 GGX-like (NaN where the lobe is too narrow to tell)",
     "view_angle": "angle between specular normal and view vector (degrees)",
     "confidence": "0..1, product of the flag and noise factors",
     "valid": "1 where confidence >= 0.5",
@@ -136,11 +138,12 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
     if do_normals:
         out_names += ["specular_normal", "diffuse_normal", "view_angle"]
     if do_rough:
-        out_names += ["sigma", "beckmann_m", "ggx_alpha", "specular_albedo_coeff"]
+        out_names += ["sigma", "beckmann_m", "ggx_alpha", "specular_albedo_coeff", "m_uncertainty", "lobe_tail"]
     if do_aniso:
         out_names += ["sigma1", "sigma2", "tangent", "beckmann_m1", "beckmann_m2"]
     all_names = ["specular_albedo", "specular_albedo_coeff", "diffuse_albedo", "specular_normal", "diffuse_normal",
-                 "view_angle", "sigma", "beckmann_m", "ggx_alpha", "confidence", "valid", "flags"]
+                 "view_angle", "sigma", "beckmann_m", "ggx_alpha", "m_uncertainty", "lobe_tail", "confidence", "valid",
+                 "flags"]
     if "q-1" in program.moments:
         all_names += ["sigma1", "sigma2", "tangent", "beckmann_m1", "beckmann_m2"]
     omitted = [n for n in all_names if n not in out_names]
@@ -225,18 +228,35 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
         if do_rough:
             sigma2, resid = lut.estimate_sigma2(E, r, v)
             sigma = np.sqrt(np.maximum(sigma2, 0)).astype(f32)
-            look = None
-            for names in (("shift",), ("m", "alpha", "albedo_integral", "shift")):
+            # the lobe's tail from the fourth-order difference of first and second moments
+            g = (f32(1) - mo.norm(mu)) / np.maximum(sigma2, f32(1e-12))
+            g_noise = None if noise_rel is None else f32(1.5) * noise_rel / np.maximum(sigma2, f32(1e-12))
+            for names in (SHIFT_TABLES, SHIFT_TABLES + ROUGH_TABLES):
                 # look up, correct the mirror angle by the off-specular shift, look up again
                 look = lut.lookup(sigma, theta, names)
-                theta = np.clip((a_meas - np.nan_to_num(look["shift"], nan=0.0)) * 0.5, 0, np.pi / 2).astype(f32)
+                tail, shape_w, off_model = _lobe_tail(g, look, g_noise)
+                wf = shape_w[..., None]
+                integrals = (1 - wf) * look["albedo_f"] + wf * look["albedo_ggx_f"]  # (..., Fresnel members)
+                member = _fresnel_member(s_full, integrals, lut.fresnel_f0)
+                shift = _at_member((1 - wf) * look["shift_f"] + wf * look["shift_ggx_f"], member)
+                shift_unc = _at_member((1 - wf) * look["shift_f_spread"] + wf * look["shift_ggx_f_spread"], member)
+                applied = _shrunk(shift, shift_unc)
+                applied = np.where(off_model, f32(0), applied)  # the table's lobes do not fit: no correction
+                theta = np.clip((a_meas - applied) * 0.5, 0, np.pi / 2).astype(f32)
             # n: v turned by theta_v towards r, in their plane (e2 is undefined when r = v, then n = v)
             e2 = np.nan_to_num(mo.normalize(r - cos_vr[..., None] * v), nan=0.0)
             n = np.cos(theta)[..., None] * v + np.sin(theta)[..., None] * e2
             maps["sigma"][rows] = sigma
             maps["beckmann_m"][rows] = look["m"]
             maps["ggx_alpha"][rows] = look["alpha"]
-            maps["specular_albedo_coeff"][rows] = s_full / look["albedo_integral"]
+            maps["m_uncertainty"][rows] = look["m_spread"]
+            maps["lobe_tail"][rows] = tail
+            maps["specular_albedo_coeff"][rows] = s_full / _at_member(integrals, member)
+            _flag(flags, off_model, "inconsistent")
+            # the family's disagreement about m and the normal lowers the confidence (see MODEL_SCALE)
+            m_rel = np.nan_to_num(look["m_spread"] / look["m"], nan=0.0)
+            n_deg = np.degrees(np.nan_to_num(shift_unc, nan=0.0)) * 0.5  # the normal turns by half the mirror angle
+            conf *= 1.0 / (1.0 + (m_rel / MODEL_SCALE["m_rel"]) ** 2 + (n_deg / MODEL_SCALE["normal_deg"]) ** 2)
             resolved = lut.per_theta("resolved_sigma", theta)
             below = sigma < resolved
             _flag(flags, below, "below_resolution")
@@ -271,6 +291,90 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
     maps["confidence"][rows] = conf
     maps["flags"][rows] = flags
     maps["valid"][rows] = conf >= min_confidence
+
+
+#: Tables read per pixel: the shift (first pass), then everything (second pass, at the corrected view angle).
+SHIFT_TABLES = ("shift_f", "shift_f_spread", "shift_ggx_f", "shift_ggx_f_spread", "albedo_f", "albedo_ggx_f",
+                "tail_beckmann", "tail_ggx", "tail_scatter")
+ROUGH_TABLES = ("m", "alpha", "m_spread")
+#: Model uncertainty at which the confidence halves: relative m spread, normal spread (deg).
+MODEL_SCALE = {"m_rel": 0.2, "normal_deg": 5.0}
+#: How far a lobe's tail may lie outside the family: this many Beckmann-GGX separations, plus 3 standard
+#: deviations of what the LED discretisation and the noise scatter it by.
+TAIL_MARGIN = 1.0
+
+
+def _lobe_tail(g, look, g_noise):
+    """Shape parameter of the lobe's tail, its weight in [0, 1] between the two families, and misfits.
+
+    t = (g - g_Beckmann) / (g_GGX - g_Beckmann) at the pixel's (sigma, theta_v):
+    0 for a Beckmann-like tail, 1 for a GGX-like one. NaN where the two families
+    are not separated by more than 0.01 (narrow lobes: the signal is below the
+    fourth order). Off the model: t further than TAIL_MARGIN outside [0, 1]
+    beyond what the discretisation and the noise explain.
+    """
+    gap = look["tail_ggx"] - look["tail_beckmann"]
+    t = np.where(gap > 0.01, (g - look["tail_beckmann"]) / gap, np.nan).astype(g.dtype, copy=False)
+    scatter = np.nan_to_num(look["tail_scatter"], nan=0.0)
+    if g_noise is not None:
+        scatter = np.sqrt(scatter * scatter + g_noise * g_noise)
+    margin = TAIL_MARGIN + 3 * scatter / np.maximum(gap, 0.01)
+    off = (t < -margin) | (t > 1 + margin)
+    # the weight of the GGX tables ramps over the middle half only: a Beckmann lobe scattered to t = 0.2 by the
+    # LED discretisation keeps Beckmann's shift and integral
+    w = np.clip((np.nan_to_num(t, nan=0.0) - 0.25) * 2.0, 0, 1)
+    return t, w.astype(g.dtype, copy=False), off
+
+
+def _fresnel_member(s_full, integrals, f0):
+    """Where along the Fresnel members (continuous index in [0, F - 1]) the data put this pixel.
+
+    Member k predicts rho_s = S[full] / A_k; the pixel sits where that equals
+    the member's own F0 (linear between the two members that bracket it),
+    clamped to the first or last member. So the specular albedo picks the
+    Fresnel curve (water, glass, high-index, metal) whose shape then sets the
+    off-specular shift and the lobe integral. Requires radiometric scale:
+    S[full] of a perfect mirror = 1.
+    """
+    h = s_full[..., None] / integrals - f0.astype(integrals.dtype)
+    h = np.where(np.isfinite(h), h, np.float32(np.inf))  # outside a member's table: treat as below it
+    F = h.shape[-1]
+    k = np.argmax(h <= 0, axis=-1)  # first member whose F0 the data do not reach
+    none = ~np.any(h <= 0, axis=-1)
+    lo = np.clip(k - 1, 0, F - 2)
+    h0 = np.take_along_axis(h, lo[..., None], -1)[..., 0]
+    h1 = np.take_along_axis(h, (lo + 1)[..., None], -1)[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.clip(h0 / (h0 - h1), 0, 1)
+    c = lo + np.nan_to_num(t, nan=0.0, posinf=1.0, neginf=0.0)
+    c = np.where(k == 0, 0.0, c)
+    c = np.where(none, F - 1.0, c)
+    return c.astype(np.float32)
+
+
+def _at_member(table, member):
+    """table (..., F) at a continuous member index (...,): linear between neighbours."""
+    F = table.shape[-1]
+    lo = np.clip(member.astype(np.intp), 0, F - 2)
+    w = (member - lo).astype(table.dtype, copy=False)
+    a = np.take_along_axis(table, lo[..., None], -1)[..., 0]
+    b = np.take_along_axis(table, (lo + 1)[..., None], -1)[..., 0]
+    return a + (b - a) * w
+
+
+def _shrunk(shift, spread):
+    """The largest shift correction that helps every member of the family: sign(c) min(|c|, 2 max(|c| - u, 0)).
+
+    The family's shifts span [c - u, c + u]. A correction a moves the normal
+    no further from the truth t than the uncorrected one iff a lies between 0
+    and 2 t; for every t in the span that allows up to twice the member
+    nearest zero (and no more than the centre c). So a lobe anywhere in the
+    family is never left worse than the uncorrected half-vector normal; where
+    the span straddles zero nothing is applied. 0 where unknown.
+    """
+    c = np.nan_to_num(shift, nan=0.0)
+    u = np.nan_to_num(spread, nan=0.0)
+    return (np.sign(c) * np.minimum(np.abs(c), 2 * np.maximum(np.abs(c) - u, 0))).astype(shift.dtype, copy=False)
 
 
 #: Confidence factors of the soft flags; the hard ones set confidence to 0.

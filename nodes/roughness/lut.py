@@ -11,9 +11,11 @@ Construction (:func:`build_lut`):
 
 1. Grids: view angle theta_v in 0..85 deg (5 deg steps); Beckmann m (and GGX
    alpha) log-spaced in 0.01..1.0.
-2. For every (theta_v, m) take ``rotations`` random geometries: a view v
-   uniform on the sphere and a normal n at theta_v from it (random azimuth),
-   so the table averages over where the lobe falls among the LEDs.
+2. For every (theta_v, m) a deterministic quadrature of ``orientations``
+   geometries (:func:`quadrature_geometry`): views v on a Fibonacci sphere,
+   the same for every theta_v, and a normal n at theta_v from each, its
+   azimuth on a golden-ratio sequence; so the tables average over where the
+   lobe falls among the LEDs, reproducibly and smoothly in theta_v.
 3. For each, the per-LED reflectance R_k = f_s(w_k, v) (n.w_k)+ of the model
    with rho_s = 1, the photographs I_p = sum_k R_k emission[p, k] and the
    decoded moments; also the lobe's true shape (b, d, c) in its incidence
@@ -27,16 +29,27 @@ Construction (:func:`build_lut`):
 5. The estimator (:meth:`RoughnessLUT.estimate_sigma2`, the same one the
    pixels go through) runs on every sample; per theta_v the mean sigma(m) is
    inverted on its monotone range onto a regular sigma grid (linear in log m);
-   the lobe integral A = m_1, the off-specular shift angle(v, r) - 2 theta_v
-   and the spread of sigma across rotations are carried along the same grid,
-   so one bilinear lookup in (theta_v, sigma) gives them all.
-6. Lighting resolution: sigma of unresolved lobes (m at or below the largest
-   m whose sigma still varies by more than 10 % across rotations, or 0.05 if
-   that is larger) is recorded; its 99th percentile per theta_v is the
-   threshold below which a pixel is flagged as below resolution. The 99th
-   percentile of the residual of resolved lobes sets the consistency limit.
+   the lobe integral A = m_1, the off-specular shift angle(v, r) - 2 theta_v,
+   the tail ratio g = (1 - |E[w]|) / sigma^2 and the spread of sigma across
+   orientations are carried along the same grid, so one bilinear lookup in
+   (theta_v, sigma) gives them all.
+5b. Not one lobe but a family (``FAMILY``): V-cavity and Smith shadowing times
+   exact dielectric Fresnel at IOR 1.33, 1.5, 2.0 and a flat Fresnel (the
+   limit conductors tend to), for Beckmann and for GGX distributions. Step 5
+   runs for every member (24 orientations, every other m); each table stores
+   the family's centre (midpoint of its range) and half-range. The estimator
+   reads m, the shift and A at the centre and reports the half-range as the
+   model uncertainty; the two distributions' tail ratios g tell Beckmann-like
+   from GGX-like lobes (the fourth-order signal: for a narrow lobe
+   1 - |E[w]| = E[theta^2] / 2 - E[theta^4] / 24 + ..., while sigma^2 from
+   the second-order patterns weighs E[theta^4] differently).
+6. Lighting resolution: the estimated sigma of unresolved lobes (m <= 0.05,
+   a lobe on one or two LEDs of a ~150-light sphere) is recorded; its 99th
+   percentile per theta_v over the quadrature is the threshold below which a
+   pixel is flagged as below resolution. The 99th percentile of the residual
+   of resolved lobes sets the consistency limit.
 7. Anisotropic variant (5 second-order patterns): forward (m1, m2) grid at
-   theta_v 0..60 deg with random tangent azimuths, inverted from the mean
+   theta_v 0..60 deg with golden-ratio tangent azimuths, inverted from the mean
    (sigma1, sigma2) onto a regular grid by Delaunay linear interpolation.
 
 Tables are cached on disk (``$LIGHTSTAGE_CACHE_DIR`` or
@@ -46,19 +59,21 @@ set, quantised levels), the IOR and the LUT version.
 
 from __future__ import annotations
 
+import hashlib
 import os
+import warnings
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from messages.brdf import DEFAULT_IOR, specular_cos
+from messages.brdf import DEFAULT_IOR, fresnel_dielectric, specular_cos
 from messages.patterns import MOMENT_FUNCTIONS, PatternProgram
 from .moments import (ShapedSigma, decode_moments, dot, lobe_covariance, lobe_shape, mean_direction, normalize,
                       normalised, second_moment_tensor)
 
-LUT_VERSION = "lut-6"
+LUT_VERSION = "lut-9"
 THETA_DEG = np.arange(0.0, 86.0, 5.0)
 ROUGH = np.geomspace(0.01, 1.0, 56)
 ANISO_THETA_DEG = np.arange(0.0, 61.0, 10.0)
@@ -68,21 +83,27 @@ ANISO_GRID = np.linspace(0.0, 0.6, 61)
 UNRESOLVED_SPREAD = 0.10
 MIN_UNRESOLVED_M = 0.05
 SHAPE_ITERATIONS = 1
-
-
-def _random_geometry(theta: float, count: int, rng: np.random.Generator):
-    v = rng.normal(size=(count, 3))
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    a = rng.normal(size=(count, 3))
-    u = a - np.sum(a * v, 1, keepdims=True) * v
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    n = np.cos(theta) * v + np.sin(theta) * u
-    return v, n
+ORIENTATIONS = 48
+#: The lobe family the tables are built over (``messages.brdf``): shadowing x Fresnel. The Fresnel members
+#: span normal-incidence reflectances F0 from water (0.02) to metals (a dielectric of index 17 has F0 = 0.79
+#: and a rise towards grazing like gold's; "flat" is the F0 -> 1 limit).
+SHADOWING = ("vcavity", "smith")
+FRESNEL_MEMBERS = (("dielectric", 1.33), ("dielectric", 1.5), ("dielectric", 2.0), ("dielectric", 3.5),
+                   ("dielectric", 17.0), ("flat", 1.5))
+#: At each F0: the shadowing models times the exact curve and Schlick's (the spread the tables record).
+VARIANTS = tuple((sh, shape) for sh in SHADOWING for shape in ("exact", "schlick"))
+#: The roughness tables also span no shadowing at all (G = 1, the bound every G lies under): how much
+#: shadowing a surface has moves sigma(m) most for heavy-tailed lobes, and the data cannot tell it.
+ROUGH_VARIANTS = VARIANTS + (("none", "exact"),)
+FAMILY = tuple((sh, fr if shape == "exact" or fr == "flat" else "schlick", ior) for sh, shape in ROUGH_VARIANTS
+               for fr, ior in FRESNEL_MEMBERS)
+FAMILY_ORIENTATIONS = 24
+FAMILY_ROUGH = ROUGH[::2]
 
 
 def simulate_lobes(program: PatternProgram, directions: np.ndarray, weights: np.ndarray, v: np.ndarray,
                    n: np.ndarray, rough1, rough2=None, tangent=None, *, model: str = "beckmann",
-                   ior: float = DEFAULT_IOR) -> dict:
+                   ior: float = DEFAULT_IOR, shadowing=None, fresnel="dielectric", shape: bool = True) -> dict:
     """The decoded moments of simulated specular lobes (one per row of v, n), and their true shape.
 
     Returns E (normalised moments as the program decodes them), r, mu, A (= m_1,
@@ -91,11 +112,14 @@ def simulate_lobes(program: PatternProgram, directions: np.ndarray, weights: np.
     """
     R = specular_cos(directions[None], v[:, None], n[:, None], np.asarray(rough1)[:, None],
                      None if rough2 is None else np.asarray(rough2)[:, None],
-                     tangent=None if tangent is None else tangent[:, None], model=model, ior=ior)
+                     tangent=None if tangent is None else tangent[:, None], model=model, ior=ior,
+                     shadowing=shadowing, fresnel=fresnel)
     photos = (R @ program.emission.T).T  # (n_patterns, samples)
     mom = decode_moments(photos, program.decode, program.moments)
     E = normalised(mom)
     mu, r = mean_direction(E)
+    if not shape:
+        return {"E": E, "r": r, "mu": mu, "A": mom["1"]}
     Ra = R * weights
     with np.errstate(divide="ignore", invalid="ignore"):
         true = {q: (Ra @ MOMENT_FUNCTIONS[q](directions)) / Ra.sum(-1) for q in ("q0", "q1", "q2", "q-1", "q-2")}
@@ -140,6 +164,22 @@ class RoughnessLUT:
     aniso_grid: np.ndarray | None = None
     aniso_m1: np.ndarray | None = None  # [theta, sigma1 index, sigma2 index]
     aniso_m2: np.ndarray | None = None
+    # the lobe family's half-range of each table (and the GGX family's tables): see _family_tables
+    m_spread: np.ndarray | None = None
+    alpha_spread: np.ndarray | None = None
+    fresnel_f0: np.ndarray | None = None  # (F,) F0 of the Fresnel members
+    shift_f: np.ndarray | None = None  # [member, theta, sigma]: Beckmann family, centre over shadowing
+    shift_f_spread: np.ndarray | None = None  # half-range over shadowing
+    albedo_f: np.ndarray | None = None
+    albedo_f_spread: np.ndarray | None = None
+    shift_ggx_f: np.ndarray | None = None
+    shift_ggx_f_spread: np.ndarray | None = None
+    albedo_ggx_f: np.ndarray | None = None
+    tail_beckmann: np.ndarray | None = None  # g = (1 - |E[w]|) / sigma^2 of Beckmann lobes
+    tail_beckmann_spread: np.ndarray | None = None
+    tail_ggx: np.ndarray | None = None  # and of GGX lobes: heavier tails, larger g
+    tail_ggx_spread: np.ndarray | None = None
+    tail_scatter: np.ndarray | None = None  # std of g across lobe orientations (the LED discretisation)
     diffuse_irradiance: np.ndarray | None = None  # [polar, azimuth]: sum_k emission_full cos+ / pi
     diffuse_bias: np.ndarray | None = None  # [polar, azimuth, 3]: true normal minus measured mean direction
     forward: dict = field(default_factory=dict)  # raw forward statistics, for reports and tests
@@ -169,10 +209,18 @@ class RoughnessLUT:
     # ------------------------------------------------------------ lookups
 
     def lookup(self, sigma: np.ndarray, theta: np.ndarray, names=("m", "alpha", "albedo_integral", "shift")):
-        """Bilinear lookup of tables at (theta_v, sigma); NaN outside the table."""
+        """Bilinear lookup of tables at (theta_v, sigma); NaN outside the table.
+
+        A per-member table (F, T, S) gives (..., F): its value for every Fresnel member.
+        """
         # theta beyond the table (grazing, flagged anyway) uses its last row
         out = _interp2(self._stacked(names), self.theta, theta, self.sigma_grid, sigma, clamp_a=True)
-        return {name: out[..., j] for j, name in enumerate(names)}
+        res, j = {}, 0
+        for name in names:
+            width = 1 if getattr(self, name).ndim == 2 else len(getattr(self, name))
+            res[name] = out[..., j] if width == 1 else out[..., j:j + width]
+            j += width
+        return res
 
     def per_theta(self, name: str, theta: np.ndarray) -> np.ndarray:
         i, w = _locate(self.theta, theta, clamp=True)
@@ -184,8 +232,11 @@ class RoughnessLUT:
         cache = self.__dict__.setdefault("_stack_cache", {})
         key = tuple(names)
         if key not in cache:
-            cache[key] = np.ascontiguousarray(
-                np.stack([getattr(self, n).reshape(-1) for n in names], axis=-1), dtype=np.float32)
+            cols = []
+            for n in names:
+                tab = getattr(self, n)
+                cols += [tab.reshape(-1)] if tab.ndim == 2 else [t.reshape(-1) for t in tab]
+            cache[key] = np.ascontiguousarray(np.stack(cols, axis=-1), dtype=np.float32)
         return cache[key]
 
     def diffuse_correct(self, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -231,7 +282,10 @@ class RoughnessLUT:
 
     _ARRAYS = ("theta", "sigma_grid", "shape_d", "shape_c", "m", "alpha", "albedo_integral", "shift", "spread",
                "sigma_max", "resolved_sigma", "aniso_theta", "aniso_grid", "aniso_m1", "aniso_m2",
-               "diffuse_irradiance", "diffuse_bias")
+               "diffuse_irradiance", "diffuse_bias", "m_spread", "alpha_spread", "fresnel_f0", "shift_f",
+               "shift_f_spread", "albedo_f", "albedo_f_spread", "shift_ggx_f", "shift_ggx_f_spread", "albedo_ggx_f",
+               "tail_beckmann",
+               "tail_beckmann_spread", "tail_ggx", "tail_ggx_spread", "tail_scatter")
 
     def save(self, path: Path) -> None:
         arrays = {k: getattr(self, k) for k in self._ARRAYS if getattr(self, k) is not None}
@@ -332,39 +386,149 @@ def _interp2(stacked: np.ndarray, grid_a, a, grid_b, b, *, clamp_a: bool = False
     return c00
 
 
-def _forward(program, layout, model, rotations, seed, ior):
-    """Simulated lobes for every (theta, rough, rotation); arrays shaped (T, M, rotations)."""
-    rng = np.random.default_rng(seed)
-    T, M = len(THETA_DEG), len(ROUGH)
-    out = {"v": np.empty((T, M, rotations, 3))}
+def fresnel_f0(fresnel: str, ior: float) -> float:
+    """Normal-incidence reflectance of a Fresnel member (1 for the flat limit)."""
+    return 1.0 if fresnel == "flat" else float(fresnel_dielectric(1.0, ior))
+
+
+def quadrature_geometry(theta: float, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` view/normal pairs with the normal at ``theta`` from the view: a deterministic quadrature.
+
+    v runs over a Fibonacci sphere (the same points for every theta, so tables are
+    smooth in theta), the normal's azimuth about v over a golden-ratio sequence:
+    together they sample where on the LED sphere a lobe falls and how it is turned.
+    """
+    i = np.arange(count) + 0.5
+    z = 1.0 - 2.0 * i / count
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    v = np.stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z], 1)
+    helper = np.where(np.abs(v[:, 2:]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    e1 = normalize(np.cross(helper, v))
+    e2 = np.cross(v, e1)
+    psi = 2 * np.pi * ((i * (np.sqrt(5.0) - 1) / 2) % 1.0)
+    return v, np.cos(theta) * v + np.sin(theta) * (np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2)
+
+
+def _forward(program, layout, model, count, rough, *, shape=False, **lobe) -> dict:
+    """Simulated lobes for every (theta, rough, orientation); arrays shaped (T, M, count)."""
+    T, M = len(THETA_DEG), len(rough)
+    out = {"v": np.empty((T, M, count, 3))}
     for ti, th in enumerate(np.radians(THETA_DEG)):
-        v, n = _random_geometry(th, rotations, rng)
+        v, n = quadrature_geometry(th, count)
         vv, nn = np.repeat(v[None], M, 0).reshape(-1, 3), np.repeat(n[None], M, 0).reshape(-1, 3)
-        res = simulate_lobes(program, layout.directions, layout.weights, vv, nn, np.repeat(ROUGH, rotations),
-                             model=model, ior=ior)
-        out["v"][ti] = vv.reshape(M, rotations, 3)
+        res = simulate_lobes(program, layout.directions, layout.weights, vv, nn, np.repeat(rough, count),
+                             model=model, shape=shape, **lobe)
+        out["v"][ti] = vv.reshape(M, count, 3)
         for k, val in res.items():
             if isinstance(val, dict):
                 for q, arr in val.items():
-                    out.setdefault(f"E_{q}", np.empty((T, M, rotations)))[ti] = arr.reshape(M, rotations)
-            else:
+                    out.setdefault(f"E_{q}", np.empty((T, M, count)))[ti] = arr.reshape(M, count)
+            elif val is not None:
                 tail = val.shape[1:]
-                out.setdefault(k, np.empty((T, M, rotations) + tail))[ti] = val.reshape((M, rotations) + tail)
+                out.setdefault(k, np.empty((T, M, count) + tail))[ti] = val.reshape((M, count) + tail)
     return out
 
 
-def build_lut(program: PatternProgram, layout, *, rotations: int = 48, seed: int = 1, ior: float = DEFAULT_IOR,
+def build_lut(program: PatternProgram, layout, *, orientations: int = ORIENTATIONS, ior: float = DEFAULT_IOR,
               key: str = "") -> RoughnessLUT:
-    """Build every table for a compiled program on its layout (a few seconds)."""
+    """Build every table for a compiled program on its layout (about ten seconds)."""
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        return _build_lut(program, layout, rotations=rotations, seed=seed, ior=ior, key=key)
+        return _build_lut(program, layout, orientations=orientations, ior=ior, key=key)
 
 
-def _build_lut(program, layout, *, rotations, seed, ior, key) -> RoughnessLUT:
+def _member_tables(lut, program, layout, model, member, base_fwd) -> dict:
+    """One member's tables (T, S): the estimator on its lobes, inverted per theta (module docstring, 5.).
+
+    rough (m or alpha), shift, A, the tail ratio g = (1 - |E[w]|) / sigma^2 and
+    the std of g across orientations.
+    """
+    if base_fwd is not None:
+        f, rough = base_fwd, ROUGH
+    else:
+        shadowing, fresnel, ior = member
+        f, rough = _forward(program, layout, model, FAMILY_ORIENTATIONS, FAMILY_ROUGH, shadowing=shadowing,
+                            fresnel=fresnel, ior=ior), FAMILY_ROUGH
+    T, S = len(THETA_DEG), len(SIGMA_GRID)
+    E = {k[2:]: v for k, v in f.items() if k.startswith("E_")}
+    sigma = np.sqrt(np.maximum(lut.estimate_sigma2(E, f["r"], f["v"])[0], 0))
+    shift = np.arccos(np.clip(np.sum(f["v"] * f["r"], -1), -1, 1)) - 2 * np.radians(THETA_DEG)[:, None, None]
+    tail = (1 - np.linalg.norm(f["mu"], axis=-1)) / np.maximum(sigma ** 2, 1e-12)
+    tabs = {k: np.full((T, S), np.nan) for k in ("rough", "shift", "A", "tail", "tail_scatter")}
+    for ti in range(T):
+        rough_of_s = _monotone_inverse(np.nanmean(sigma[ti], 1), rough, SIGMA_GRID)
+        tabs["rough"][ti] = rough_of_s
+        tabs["shift"][ti] = _on_grid(np.nanmean(shift[ti], 1), rough_of_s, rough)
+        tabs["A"][ti] = _on_grid(np.nanmean(f["A"][ti], 1), rough_of_s, rough)
+        tabs["tail"][ti] = _on_grid(np.nanmean(tail[ti], 1), rough_of_s, rough)
+        tabs["tail_scatter"][ti] = _on_grid(np.nanstd(tail[ti], 1), rough_of_s, rough)
+    return tabs
+
+
+def _centre(stack: np.ndarray, axis) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoint and half-range over ``axis``; NaN unless every member is defined (an edge would bias it)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN cells: beyond every member's range
+        ok = np.all(np.isfinite(stack), axis)
+        lo, hi = np.nanmin(stack, axis), np.nanmax(stack, axis)
+    return np.where(ok, (lo + hi) / 2, np.nan), np.where(ok, (hi - lo) / 2, np.nan)
+
+
+def _family_tables(lut, program, layout, model, base_fwd, base_member) -> dict:
+    """The family's tables for one distribution (module docstring, 5b.).
+
+    Members are FRESNEL_MEMBERS x ROUGH_VARIANTS (shadowing, exact or Schlick curve).
+    Returns (centre, half-range) over all members for rough, over the physical
+    ones (VARIANTS) for the tail; per
+    Fresnel member (F, T, S) the centre and half-range over its variants for
+    the shift, and over its exact-curve variants for A (Schlick's curve is a
+    renderer's shortcut, not a material: the albedo keeps the physical one);
+    and the largest orientation scatter of g.
+    """
+    def member(sh, shape, fr, ior):
+        return sh, fr if shape == "exact" or fr == "flat" else "schlick", ior
+
+    done = {}  # the flat curve has no Schlick variant: computed once
+
+    def tables(m):
+        if m not in done:
+            done[m] = _member_tables(lut, program, layout, model, m, base_fwd if m == base_member else None)
+        return done[m]
+
+    grid = [[tables(member(sh, shape, fr, ior)) for sh, shape in ROUGH_VARIANTS] for fr, ior in FRESNEL_MEMBERS]
+    stack = {k: np.stack([np.stack([m[k] for m in row]) for row in grid]) for k in grid[0][0]}  # (F, G, T, S)
+    flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
+    v = [ROUGH_VARIANTS.index(x) for x in VARIANTS]  # shift, A and the tail: physical shadowing only
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        scatter = np.nanmax(flat(stack["tail_scatter"][:, v]), 0)
+    exact = [ROUGH_VARIANTS.index(x) for x in VARIANTS if x[1] == "exact"]
+    return {"rough": _centre(flat(stack["rough"]), 0), "tail": _centre(flat(stack["tail"][:, v]), 0),
+            "shift": _centre(stack["shift"], 1), "A": _centre(stack["A"][:, exact], 1), "tail_scatter": scatter}
+
+
+def _resolution_threshold(sigma: np.ndarray) -> np.ndarray:
+    """(T,) sigma below which a lobe may be narrower than the lighting resolves (module docstring, 6.).
+
+    sigma: (T, M, orientations) of the base model. Lobes with m <= MIN_UNRESOLVED_M
+    fall on one or two LEDs: their estimated sigma aliases anywhere from 0 up to
+    about half the LED spacing, widest for the widest of them. The threshold is
+    the 99th percentile of the estimates of the lobes with m in
+    (MIN_UNRESOLVED_M / 1.4, MIN_UNRESOLVED_M] over the quadrature, smoothed
+    over neighbouring view angles ([1, 2, 1] / 4: a tail statistic of a few
+    hundred samples scatters by ~0.01 from row to row, the lighting's
+    resolution does not).
+    """
+    rows = (ROUGH <= MIN_UNRESOLVED_M + 1e-12) & (ROUGH > MIN_UNRESOLVED_M / 1.4)
+    raw = np.array([np.nanpercentile(sigma[ti][rows], 99) for ti in range(sigma.shape[0])])
+    padded = np.concatenate([raw[:1], raw, raw[-1:]])
+    return (padded[:-2] + 2 * padded[1:-1] + padded[2:]) / 4
+
+
+def _build_lut(program, layout, *, orientations, ior, key) -> RoughnessLUT:
     T, S = len(THETA_DEG), len(SIGMA_GRID)
     method = "trace" if {"q-1", "q-2"} <= set(program.moments) else "shaped"
-    fwd = {model: _forward(program, layout, model, rotations, seed, ior) for model in ("beckmann", "ggx")}
-    fb = fwd["beckmann"]
+    base_member = ("vcavity", "dielectric", ior)
+    fb = _forward(program, layout, "beckmann", orientations, ROUGH, shape=True, ior=ior)
     nan = lambda: np.full((T, S), np.nan)  # noqa: E731
     lut = RoughnessLUT(key=key or program.hash, method=method, theta=np.radians(THETA_DEG), sigma_grid=SIGMA_GRID,
                        shape_d=nan(), shape_c=nan(), m=nan(), alpha=nan(), albedo_integral=nan(), shift=nan(),
@@ -375,48 +539,51 @@ def _build_lut(program, layout, *, rotations, seed, ior, key) -> RoughnessLUT:
         rough_of_true = _monotone_inverse(true_sigma, ROUGH, SIGMA_GRID)
         lut.shape_d[ti] = _on_grid(np.nanmean(fb["d"][ti], 1), rough_of_true, ROUGH)
         lut.shape_c[ti] = _on_grid(np.nanmean(fb["c"][ti], 1), rough_of_true, ROUGH)
-    # 5. the estimator on every sample, then the inverse tables
-    est = {}
-    for model, f in fwd.items():
-        E = {k[2:]: v for k, v in f.items() if k.startswith("E_")}
-        sigma2, resid = lut.estimate_sigma2(E, f["r"], f["v"])
-        est[model] = (np.sqrt(np.maximum(sigma2, 0)), resid)
-    sb, rb = est["beckmann"]
-    cos_vr = np.clip(np.sum(fb["v"] * fb["r"], -1), -1, 1)
-    shift = np.arccos(cos_vr) - 2 * np.radians(THETA_DEG)[:, None, None]
+    # 5. the estimator on the base model's lobes: rotation spread, resolution, residual limit
+    E = {k[2:]: v for k, v in fb.items() if k.startswith("E_")}
+    sigma2, rb = lut.estimate_sigma2(E, fb["r"], fb["v"])
+    sb = np.sqrt(np.maximum(sigma2, 0))
+    lut.resolved_sigma = _resolution_threshold(sb)
     resid_ok = []
     for ti in range(T):
         mean_s = np.nanmean(sb[ti], 1)
         m_of_s = _monotone_inverse(mean_s, ROUGH, SIGMA_GRID)
-        lut.m[ti] = m_of_s
-        lut.sigma_max[ti] = np.nanmax(SIGMA_GRID[np.isfinite(m_of_s)]) if np.isfinite(m_of_s).any() else 0.0
-        lut.alpha[ti] = _monotone_inverse(np.nanmean(est["ggx"][0][ti], 1), ROUGH, SIGMA_GRID)
-        spread = np.nanstd(sb[ti], 1) / np.maximum(mean_s, 1e-12)
-        lut.albedo_integral[ti] = _on_grid(np.nanmean(fb["A"][ti], 1), m_of_s, ROUGH)
-        lut.shift[ti] = _on_grid(np.nanmean(shift[ti], 1), m_of_s, ROUGH)
-        lut.spread[ti] = _on_grid(spread, m_of_s, ROUGH)
-        # 6. resolution: sigma of lobes the LED spacing does not resolve
-        unres = np.flatnonzero(spread > UNRESOLVED_SPREAD)
-        m_unres = max(MIN_UNRESOLVED_M, ROUGH[unres.max()] if unres.size else 0.0)
-        lut.resolved_sigma[ti] = np.nanpercentile(sb[ti][ROUGH <= m_unres + 1e-12], 99)
-        ok = (ROUGH > 2 * m_unres) & (ROUGH <= 0.6)
+        lut.spread[ti] = _on_grid(np.nanstd(sb[ti], 1) / np.maximum(mean_s, 1e-12), m_of_s, ROUGH)
+        ok = (ROUGH > 2 * MIN_UNRESOLVED_M) & (ROUGH <= 0.6)
         resid_ok.append((rb[ti][ok] / np.maximum(sb[ti][ok] ** 2, 1e-12)).ravel())
     resid_ok = np.concatenate(resid_ok)
     if np.isfinite(resid_ok).any():
         lut.resid_limit = float(np.nanpercentile(resid_ok, 99)) * 1.5
+    # 5b. the family, Beckmann and GGX: roughness and tail over all members, shift and A per Fresnel member
+    fam = {model: _family_tables(lut, program, layout, model, fb if model == "beckmann" else None, base_member)
+           for model in ("beckmann", "ggx")}
+    lut.fresnel_f0 = np.array([fresnel_f0(fr, ior) for fr, ior in FRESNEL_MEMBERS])
+    lut.m, lut.m_spread = fam["beckmann"]["rough"]
+    lut.alpha, lut.alpha_spread = fam["ggx"]["rough"]
+    lut.tail_beckmann, lut.tail_beckmann_spread = fam["beckmann"]["tail"]
+    lut.tail_ggx, lut.tail_ggx_spread = fam["ggx"]["tail"]
+    lut.tail_scatter = np.fmax(fam["beckmann"]["tail_scatter"], fam["ggx"]["tail_scatter"])
+    lut.shift_f, lut.shift_f_spread = fam["beckmann"]["shift"]
+    lut.albedo_f, lut.albedo_f_spread = fam["beckmann"]["A"]
+    lut.shift_ggx_f, lut.shift_ggx_f_spread = fam["ggx"]["shift"]
+    lut.albedo_ggx_f, _ = fam["ggx"]["A"]
+    # the tables of the base member (for reports and the plain lookups)
+    i = FRESNEL_MEMBERS.index(("dielectric", ior)) if ("dielectric", ior) in FRESNEL_MEMBERS else 1
+    lut.shift, lut.albedo_integral = lut.shift_f[i], lut.albedo_f[i]
+    for ti in range(T):
+        ok = np.isfinite(lut.m[ti])
+        lut.sigma_max[ti] = SIGMA_GRID[ok].max() if ok.any() else 0.0
     lut.forward = {"rough": ROUGH, "theta_deg": THETA_DEG, "beckmann_sigma": sb, "beckmann_resid": rb,
-                   "beckmann_A": fb["A"], "beckmann_true_sigma": np.sqrt(np.maximum(fb["b"], 0)),
-                   "ggx_sigma": est["ggx"][0]}
+                   "beckmann_A": fb["A"], "beckmann_true_sigma": np.sqrt(np.maximum(fb["b"], 0))}
     lut.diffuse_irradiance, lut.diffuse_bias = _build_diffuse(program, layout.directions)
     if method == "trace":
-        _build_aniso(lut, program, layout, seed=seed + 1, ior=ior)
+        _build_aniso(lut, program, layout, ior=ior)
     return lut
 
 
-def _build_aniso(lut: RoughnessLUT, program, layout, *, seed: int, ior: float, rotations: int = 10) -> None:
+def _build_aniso(lut: RoughnessLUT, program, layout, *, ior: float, rotations: int = 10) -> None:
     from scipy.interpolate import griddata
 
-    rng = np.random.default_rng(seed)
     pairs = [(a, b) for i, a in enumerate(ANISO_ROUGH) for b in ANISO_ROUGH[i:]]
     m1 = np.array([p[0] for p in pairs])
     m2 = np.array([p[1] for p in pairs])
@@ -426,11 +593,13 @@ def _build_aniso(lut: RoughnessLUT, program, layout, *, seed: int, ior: float, r
     gs1, gs2 = np.meshgrid(ANISO_GRID, ANISO_GRID, indexing="ij")
     P = len(pairs)
     for ti, th in enumerate(np.radians(ANISO_THETA_DEG)):
-        v, n = _random_geometry(th, rotations, rng)
+        v, n = quadrature_geometry(th, rotations)
         vv, nn = np.repeat(v[None], P, 0).reshape(-1, 3), np.repeat(n[None], P, 0).reshape(-1, 3)
-        a = rng.normal(size=vv.shape)
-        t = a - np.sum(a * nn, -1, keepdims=True) * nn
-        t /= np.linalg.norm(t, axis=-1, keepdims=True)
+        # tangents turned about n by a golden-ratio sequence over the pairs and orientations
+        helper = np.where(np.abs(nn[:, 2:]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+        e1 = normalize(np.cross(helper, nn))
+        turn = np.pi * ((np.arange(len(nn)) * 0.6180339887498949) % 1.0)
+        t = np.cos(turn)[:, None] * e1 + np.sin(turn)[:, None] * np.cross(nn, e1)
         res = simulate_lobes(program, layout.directions, layout.weights, vv, nn, np.repeat(m1, rotations),
                              np.repeat(m2, rotations), t, ior=ior)
         s1, s2, _ = lobe_covariance(second_moment_tensor(res["E"]), res["r"])
@@ -458,7 +627,8 @@ def get_lut(program: PatternProgram, layout, *, ior: float = DEFAULT_IOR) -> Rou
     """The tables for ``program`` on ``layout``: from the disk cache, or built and cached."""
     if layout.hash != program.layout_hash:
         raise ValueError(f"program was compiled for layout {program.layout_hash}, not {layout.hash}")
-    key = f"{program.hash}-ior{ior:g}"
+    family = hashlib.sha256(repr((FAMILY, FAMILY_ORIENTATIONS, ORIENTATIONS)).encode()).hexdigest()[:8]
+    key = f"{program.hash}-ior{ior:g}-family{family}"
     path = cache_dir() / f"{LUT_VERSION}-{key}.npz"
     if path.exists():
         try:

@@ -17,12 +17,25 @@ def test_sigma_over_m_falls_with_the_view_angle(iso):
 
 
 def test_tables_invert_the_forward_simulation(iso):
+    """The base model's own lobes come back within the family's half-range (the table is the family's centre)."""
     prog, lut = iso
     sb = lut.forward["beckmann_sigma"]
     for ti in (0, 6, 9, 12):
         for mi in range(20, 45, 4):  # resolved lobes
-            got = lut.lookup(np.array([np.nanmean(sb[ti, mi])]), np.array([lut.theta[ti]]))["m"][0]
-            assert got == pytest.approx(L.ROUGH[mi], rel=0.01)
+            got = lut.lookup(np.array([np.nanmean(sb[ti, mi])]), np.array([lut.theta[ti]]), ("m", "m_spread"))
+            assert abs(got["m"][0] - L.ROUGH[mi]) <= got["m_spread"][0] + 0.01 * L.ROUGH[mi]
+            assert got["m_spread"][0] < 0.12 * L.ROUGH[mi]  # the family agrees on m to ~10 %
+
+
+def test_tables_are_deterministic_and_smooth_in_the_view_angle(iso):
+    """A quadrature, not random rotations: the same tables every build, thresholds without jumps."""
+    prog, lut = iso
+    again = L.build_lut(prog, even_layout())
+    assert np.array_equal(again.resolved_sigma, lut.resolved_sigma)
+    assert np.array_equal(again.m, lut.m, equal_nan=True)
+    upto60 = lut.resolved_sigma[L.THETA_DEG <= 60]
+    # the random-rotation tables jumped by 0.07 between neighbouring 5-degree rows; the quadrature's move by <= 0.01
+    assert np.max(np.abs(np.diff(upto60))) <= 0.01, np.round(upto60, 3)
 
 
 def test_lookups_outside_the_table_are_nan(iso):
