@@ -61,6 +61,7 @@ LABELS = {
     "ggx_alpha": "GGX alpha from the lookup table",
     "m_uncertainty": "half-range of Beckmann m over the tables' lobe family (shadowing, Fresnel, IOR)",
     "lobe_tail": "tail shape: 0 Beckmann-like, 1 GGX-like (NaN where the lobe is too narrow to tell)",
+    "lobe_tail_uncertainty": "one standard deviation of lobe_tail (LED discretisation and sensor noise)",
     "view_angle": "angle between specular normal and view vector (degrees)",
     "confidence": "0..1, product of the flag and noise factors",
     "valid": "1 where confidence >= 0.5",
@@ -138,12 +139,13 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
     if do_normals:
         out_names += ["specular_normal", "diffuse_normal", "view_angle"]
     if do_rough:
-        out_names += ["sigma", "beckmann_m", "ggx_alpha", "specular_albedo_coeff", "m_uncertainty", "lobe_tail"]
+        out_names += ["sigma", "beckmann_m", "ggx_alpha", "specular_albedo_coeff", "m_uncertainty", "lobe_tail",
+                      "lobe_tail_uncertainty"]
     if do_aniso:
         out_names += ["sigma1", "sigma2", "tangent", "beckmann_m1", "beckmann_m2"]
     all_names = ["specular_albedo", "specular_albedo_coeff", "diffuse_albedo", "specular_normal", "diffuse_normal",
-                 "view_angle", "sigma", "beckmann_m", "ggx_alpha", "m_uncertainty", "lobe_tail", "confidence", "valid",
-                 "flags"]
+                 "view_angle", "sigma", "beckmann_m", "ggx_alpha", "m_uncertainty", "lobe_tail",
+                 "lobe_tail_uncertainty", "confidence", "valid", "flags"]
     if "q-1" in program.moments:
         all_names += ["sigma1", "sigma2", "tangent", "beckmann_m1", "beckmann_m2"]
     omitted = [n for n in all_names if n not in out_names]
@@ -234,7 +236,7 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
             for names in (SHIFT_TABLES, SHIFT_TABLES + ROUGH_TABLES):
                 # look up, correct the mirror angle by the off-specular shift, look up again
                 look = lut.lookup(sigma, theta, names)
-                tail, shape_w, off_model = _lobe_tail(g, look, g_noise)
+                tail, tail_unc, shape_w, off_model = _lobe_tail(g, look, g_noise)
                 wf = shape_w[..., None]
                 integrals = (1 - wf) * look["albedo_f"] + wf * look["albedo_ggx_f"]  # (..., Fresnel members)
                 member = _fresnel_member(s_full, integrals, lut.fresnel_f0)
@@ -251,6 +253,7 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
             maps["ggx_alpha"][rows] = look["alpha"]
             maps["m_uncertainty"][rows] = look["m_spread"]
             maps["lobe_tail"][rows] = tail
+            maps["lobe_tail_uncertainty"][rows] = tail_unc
             maps["specular_albedo_coeff"][rows] = s_full / _at_member(integrals, member)
             _flag(flags, off_model, "inconsistent")
             # the family's disagreement about m and the normal lowers the confidence (see MODEL_SCALE)
@@ -305,7 +308,7 @@ TAIL_MARGIN = 1.0
 
 
 def _lobe_tail(g, look, g_noise):
-    """Shape parameter of the lobe's tail, its weight in [0, 1] between the two families, and misfits.
+    """Shape parameter of the lobe's tail, its std, its weight in [0, 1] between the two families, misfits.
 
     t = (g - g_Beckmann) / (g_GGX - g_Beckmann) at the pixel's (sigma, theta_v):
     0 for a Beckmann-like tail, 1 for a GGX-like one. NaN where the two families
@@ -318,12 +321,13 @@ def _lobe_tail(g, look, g_noise):
     scatter = np.nan_to_num(look["tail_scatter"], nan=0.0)
     if g_noise is not None:
         scatter = np.sqrt(scatter * scatter + g_noise * g_noise)
-    margin = TAIL_MARGIN + 3 * scatter / np.maximum(gap, 0.01)
+    spread = (scatter / np.maximum(gap, 0.01)).astype(g.dtype, copy=False)  # one std of t
+    margin = TAIL_MARGIN + 3 * spread
     off = (t < -margin) | (t > 1 + margin)
     # the weight of the GGX tables ramps over the middle half only: a Beckmann lobe scattered to t = 0.2 by the
     # LED discretisation keeps Beckmann's shift and integral
     w = np.clip((np.nan_to_num(t, nan=0.0) - 0.25) * 2.0, 0, 1)
-    return t, w.astype(g.dtype, copy=False), off
+    return t, np.where(np.isfinite(t), spread, np.nan), w.astype(g.dtype, copy=False), off
 
 
 def _fresnel_member(s_full, integrals, f0):

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-PREVIEW_LINEAR = {"sigma": 0.6, "beckmann_m": 1.0, "ggx_alpha": 1.0, "m_uncertainty": 0.1, "lobe_tail": 1.0, "beckmann_m1": 1.0, "beckmann_m2": 1.0,
+PREVIEW_LINEAR = {"sigma": 0.6, "beckmann_m": 1.0, "ggx_alpha": 1.0, "m_uncertainty": 0.1, "lobe_tail": 1.0, "lobe_tail_uncertainty": 1.0, "beckmann_m1": 1.0, "beckmann_m2": 1.0,
                   "sigma1": 0.6, "sigma2": 0.6, "confidence": 1.0, "view_angle": 90.0}
 NORMALS = ("specular_normal", "diffuse_normal", "tangent")
 ALBEDOS = ("specular_albedo", "specular_albedo_coeff", "diffuse_albedo")

@@ -114,7 +114,9 @@ def test_one_exposure_loses_the_highlights_and_an_automatic_set_recovers_them(no
     one = camera({"noise": noise}, scene)
     assert {f.brackets for f in one} == {1}
     auto = camera({"auto_exposure": True, "max_brackets": 6, "noise": noise}, scene)
-    assert max(f.brackets for f in auto) >= 4, "the chrome's LED reflections need several shorter exposures"
+    # the chrome's LED reflections need shorter exposures (2 measured: a physical chrome, F <= 1, since its
+    # Fresnel curve follows its rho_s; with glass's curve scaled to 0.9 it reflected up to 20x more and took 4)
+    assert max(f.brackets for f in auto) >= 2, "the chrome's LED reflections need shorter exposures"
     m1, mh = maps_of(one).maps, maps_of(auto).maps
     bright = truth.segment == 0
     lost = bright & ((m1["flags"] & 1) > 0)  # saturated with one exposure

@@ -10,6 +10,7 @@ from messages.patterns import SETS, compile_program
 from nodes.camera.sim import SimCamera, make_scene, render_patterns
 from nodes.roughness.estimate import Capture, estimate_maps
 from nodes.roughness.lut import get_lut
+from tools.validation.renderer import Sensor, expose
 
 
 @dataclass
@@ -26,12 +27,16 @@ class Simulated:
 
 
 def simulate(scene, program, lut, *, noise=None, seed=0) -> Simulated:
+    """Render, optionally through the sensor model (``noise``: relative shot noise of each object's median
+    parallel full-on pixel, see ``tools.validation.renderer.expose``), and estimate."""
     D, S = render_patterns(scene, LAYOUT, program)
+    model = scale = saturated = None
     if noise:
-        rng = np.random.default_rng(seed)
-        S = S * (1 + noise * rng.standard_normal(S.shape)).astype(np.float32)
+        S, Dm, model, scale, saturated = expose(S, D.mean(-1), Sensor(noise=noise), full_index=program.index("full"),
+                                                groups=scene.segment, seed=seed)
+        D = D * (Dm / np.maximum(D.mean(-1), 1e-30))[..., None]
     cap = Capture({p: S[i] for i, p in enumerate(program.patterns)}, {p: D[i] for i, p in enumerate(program.patterns)},
-                  scene.camera.K, scene.camera.pose)
+                  scene.camera.K, scene.camera.pose, noise=model, scale_map=scale, saturated=saturated)
     return Simulated(scene, program, lut, cap, estimate_maps(cap, program, lut).maps)
 
 

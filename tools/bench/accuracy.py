@@ -5,7 +5,7 @@
 
 1. Own simulator (``nodes.camera.sim``, the model the tables are built on):
    the ``chart`` scene (and a Lambertian ``sphere`` for the diffuse normal),
-   noise-free and with 1 % multiplicative noise on the specular photographs.
+   noise-free and at 1 % sensor noise (as below, each sphere exposed on its own).
 2. Independent renderer (``tools.validation``: its own code, slope-space
    microfacets, height-correlated Smith, Schlick and complex Fresnel,
    conductors, GGX, Monte-Carlo over finite LED discs), on each layout given,
@@ -29,6 +29,7 @@ from messages.patterns import SETS, compile_program
 from nodes.camera.sim import SimCamera, make_scene, render_patterns
 from nodes.roughness.estimate import Capture, estimate_maps
 from nodes.roughness.lut import get_lut
+from tools.validation.renderer import Sensor, expose
 
 M_BINS = [(0.03, 0.05), (0.075, 0.1), (0.125, 0.15), (0.2, 0.25), (0.3, 0.35), (0.4, 0.5), (0.6, 0.6)]
 THETA_BINS = [(0, 30), (30, 45), (45, 60), (60, 75)]
@@ -47,10 +48,13 @@ def run(layout, set_name: str, size: int, *, scene="chart", noise=0.0, seed=0, *
     lut = get_lut(prog, layout)
     sc = make_scene(scene, SimCamera(size, size), **scene_kw)
     D, S = render_patterns(sc, layout, prog)
-    if noise:
-        S = S * (1 + noise * np.random.default_rng(seed).standard_normal(S.shape)).astype(np.float32)
+    model = scale = saturated = None
+    if noise:  # sensor noise on the raw photographs, each object exposed on its own median (renderer.expose)
+        S, Dm, model, scale, saturated = expose(S, D.mean(-1), Sensor(noise=noise), full_index=prog.index("full"),
+                                                groups=sc.segment, seed=seed)
+        D = D * (Dm / np.maximum(D.mean(-1), 1e-30))[..., None]  # the colour channels share the mono noise
     cap = Capture({p: S[i] for i, p in enumerate(prog.patterns)}, {p: D[i] for i, p in enumerate(prog.patterns)},
-                  sc.camera.K, sc.camera.pose)
+                  sc.camera.K, sc.camera.pose, noise=model, scale_map=scale, saturated=saturated)
     return sc, estimate_maps(cap, prog, lut).maps
 
 
@@ -105,7 +109,7 @@ def own_simulator(layout, size: int) -> tuple[list, list, list]:
     scn, mapsn = run(layout, "isotropic", size, noise=0.01, seed=11)
     thn = np.degrees(scn.view_angle())
     s = scn.mask & ~scn.anisotropic & (scn.m1 >= 0.2) & (thn <= 75)
-    target("Beckmann m median relative error, 1 % noise", "m >= 0.2, view <= 75 deg",
+    target("Beckmann m median relative error, 1 % sensor noise", "m >= 0.2, view <= 75 deg",
            np.nanmedian(np.abs(mapsn["beckmann_m"][s] / scn.m1[s] - 1)), 0.10)
     noise_table = binned(scn, mapsn, thn)
 

@@ -311,7 +311,8 @@ def expose(specular: np.ndarray, diffuse: np.ndarray, sensor: Sensor, *, full_in
     labels = np.zeros(parallel.shape[1:], np.int64) if groups is None else np.asarray(groups)
     ref = np.ones(parallel.shape[1:])
     for g in np.unique(labels):
-        ref[labels == g] = np.median(parallel[full_index][labels == g])
+        lit = (labels == g) & (parallel[full_index] > 0)
+        ref[labels == g] = np.median(parallel[full_index][lit]) if lit.any() else 1.0  # background: any exposure
     # one conversion gain (e/DN) for the sensor; the exposure (units -> e) per group
     e_per_unit = 1.0 / (sensor.noise ** 2 * ref)
     white = (1 << sensor.bits) - 1

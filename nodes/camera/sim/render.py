@@ -49,10 +49,23 @@ def _disc_directions(dirs: np.ndarray, radius_deg: float) -> np.ndarray:
     return np.stack(out, axis=1)
 
 
+def scene_ior(scene: Scene):
+    """The Fresnel index per pixel (flat array) or the scene's one number (see ``Scene.ior``)."""
+    if scene.ior is not None:
+        return float(scene.ior)
+    f0 = np.sqrt(np.clip(scene.specular_albedo.ravel(), 1e-4, 0.998))
+    return ((1 + f0) / (1 - f0)).astype(np.float32)
+
+
+def _pick(ior, sel):
+    return ior if np.isscalar(ior) else ior[sel][:, None]
+
+
 def led_responses(n, v, t, m1, m2, rho_s, dirs, *, ior=1.5, anisotropic=True, dtype=np.float32):
     """Per-LED diffuse (cos/pi) and specular (rho_s f_s cos) responses of P pixels: two (P, n_dirs) arrays.
 
     ``dirs`` is (n_dirs, 3), the same for every pixel (distant lights), or (P, n_dirs, 3), per pixel.
+    ``ior``: one index, or one per pixel (P, 1).
     """
     n, v, t = (np.asarray(a, dtype=dtype) for a in (n, v, t))
     L = np.asarray(dirs, dtype=dtype)
@@ -141,6 +154,7 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
     position = scene.position.reshape(-1, 3)
     m1, m2 = scene.m1.ravel(), scene.m2.ravel()
     rho_s, rho_d = scene.specular_albedo.ravel(), scene.diffuse_albedo.reshape(-1, 3)
+    ior = scene_ior(scene)
     aniso = bool(np.any(scene.anisotropic))
     for start in range(0, len(idx), tile_px):
         sel = idx[start:start + tile_px]
@@ -154,7 +168,7 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
         shiny = rho_s[sel] > 0  # a matte pixel (a printed board, a white ball) needs no specular term
         if shiny.all():
             diff, spec = led_responses(normal[sel], view[sel], tangent[sel], m1[sel], m2[sel], rho_s[sel], dirs,
-                                       ior=scene.ior, anisotropic=aniso)
+                                       ior=_pick(ior, sel), anisotropic=aniso)
         else:
             nL = normal[sel].astype(np.float32)
             diff = np.maximum(nL @ dirs.T if dirs.ndim == 2 else np.einsum("pc,pnc->pn", nL, dirs), 0.0)
@@ -164,7 +178,7 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
                 d_sh = dirs if dirs.ndim == 2 else dirs[shiny]
                 sh = sel[shiny]
                 _, spec[shiny] = led_responses(normal[sh], view[sh], tangent[sh], m1[sh], m2[sh], rho_s[sh], d_sh,
-                                               ior=scene.ior, anisotropic=aniso)
+                                               ior=_pick(ior, sh), anisotropic=aniso)
         if falloff is not None:
             diff *= falloff
             spec *= falloff

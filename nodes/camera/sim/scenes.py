@@ -109,7 +109,9 @@ class Scene:
     specular_albedo: np.ndarray  # (h, w) rho_s
     m1: np.ndarray  # (h, w) Beckmann m along the tangent
     m2: np.ndarray  # (h, w) along the bitangent
-    ior: float = 1.5
+    #: refractive index of the specular Fresnel curve; None: per pixel, the dielectric whose normal-incidence
+    #: reflectance is the pixel's rho_s, (1 + sqrt(rho_s)) / (1 - sqrt(rho_s)) (so rho_s = 0.9 behaves as metal)
+    ior: float | None = None
     options: dict = field(default_factory=dict)
     segment: np.ndarray | None = None  # (h, w) int object id (chart: sphere index), -1 off the scene
 
@@ -175,7 +177,7 @@ def _ray_spheres(cam: SimCamera, centers: np.ndarray, radii: np.ndarray):
 
 
 def sphere(cam: SimCamera, *, radius=1.0, center=(0, 0, 0), m=0.2, m2=None, rho_s=0.04,
-           rho_d=(0.5, 0.5, 0.5), tangent_axis=(0.0, 1.0, 0.0), ior=1.5) -> Scene:
+           rho_d=(0.5, 0.5, 0.5), tangent_axis=(0.0, 1.0, 0.0), ior=None) -> Scene:
     rays, o, t, idx = _ray_spheres(cam, np.array([center], float), np.array([radius], float))
     s = _empty(cam)
     hit = np.isfinite(t)
@@ -189,7 +191,7 @@ def sphere(cam: SimCamera, *, radius=1.0, center=(0, 0, 0), m=0.2, m2=None, rho_
 
 
 def plane(cam: SimCamera, *, tilt_deg=30.0, half_size=1.0, m=0.2, rho_s=0.04, rho_d=(0.5, 0.5, 0.5),
-          ior=1.5) -> Scene:
+          ior=None) -> Scene:
     """A square patch through the origin, its normal tilted from +z about the x axis."""
     a = np.radians(tilt_deg)
     n0 = np.array([0.0, np.sin(a), np.cos(a)])
@@ -208,7 +210,7 @@ def plane(cam: SimCamera, *, tilt_deg=30.0, half_size=1.0, m=0.2, rho_s=0.04, rh
 
 
 def heightfield(cam: SimCamera, *, half_size=1.0, amplitude=0.08, bumps=12, m=0.2, rho_s=0.04,
-                rho_d=(0.5, 0.5, 0.5), seed=0, ior=1.5) -> Scene:
+                rho_d=(0.5, 0.5, 0.5), seed=0, ior=None) -> Scene:
     """A patch z = h(x, y), a sum of Gaussian bumps, facing +z (the default camera)."""
     rng = np.random.default_rng(seed)
     cx, cy = rng.uniform(-half_size, half_size, (2, bumps))
@@ -246,7 +248,7 @@ def _smooth_field(points: np.ndarray, rng: np.random.Generator, terms: int = 12)
     return np.cos(points @ k.T + ph).sum(-1) / np.sqrt(terms / 2)
 
 
-def orange(cam: SimCamera, *, radius=1.0, dimples=2500, dimple_depth=0.005, seed=7, ior=1.5) -> Scene:
+def orange(cam: SimCamera, *, radius=1.0, dimples=2500, dimple_depth=0.005, seed=7, ior=None) -> Scene:
     """The seed's figure: a plastic orange with a dimpled peel."""
     from scipy.spatial import cKDTree
 
@@ -303,7 +305,7 @@ CHART = [
 
 
 def chart(cam: SimCamera, *, rows=4, cols=5, spacing=0.44, radius=0.2, rho_s=0.05, rho_d=(0.35, 0.35, 0.35),
-          entries=None, ior=1.5) -> Scene:
+          entries=None, ior=None) -> Scene:
     """A grid of spheres; anisotropic ones have tangents along latitude circles of an in-plane axis."""
     entries = list(entries or CHART)[: rows * cols]
     centers = []
@@ -329,7 +331,7 @@ def chart(cam: SimCamera, *, rows=4, cols=5, spacing=0.44, radius=0.2, rho_s=0.0
                  segment=np.where(hit, idx, -1), **s)
 
 
-def hdr(cam: SimCamera, *, spacing=1.1, radius=0.5, bright=(0.9, 0.2, 0.01), dark=(0.02, 0.3, 0.002), ior=1.5) -> Scene:
+def hdr(cam: SimCamera, *, spacing=1.1, radius=0.5, bright=(0.9, 0.2, 0.01), dark=(0.02, 0.3, 0.002), ior=None) -> Scene:
     """A dynamic-range test: a near-chrome sphere (rho_s 0.9, m 0.2, rho_d 0.01) beside a velvet-dark one
     (rho_s 0.02, m 0.3, rho_d 0.002). Under ``full`` the first is ~10^3 times brighter than the second's
     diffuse, and the gradient patterns leave parts of both darker still."""
