@@ -54,6 +54,15 @@ def fresnel_dielectric(cos_d, ior=DEFAULT_IOR):
     return 0.5 * a * a * (1.0 + b * b)
 
 
+def ior_from_f0(f0):
+    """The dielectric index whose normal-incidence reflectance is ``f0``: (1 + sqrt f0) / (1 - sqrt f0).
+
+    How the simulator gives every rho_s its own Fresnel curve (0.04: glass, 1.5; 0.9: metal-like, 38).
+    """
+    r = np.sqrt(np.clip(f0, 1e-4, 0.998))
+    return (1 + r) / (1 - r)
+
+
 def fresnel_normalised(cos_d, ior=DEFAULT_IOR):
     """F(cos_d) / F(1): 1 at normal incidence, rising towards grazing."""
     return fresnel_dielectric(cos_d, ior) / fresnel_dielectric(1.0, ior)
@@ -105,6 +114,18 @@ def g_smith_ggx(n_v, n_l, alpha):
     return _smith_ggx_g1(n_v, alpha) * _smith_ggx_g1(n_l, alpha)
 
 
+def fresnel_factor(cos_d, fresnel="dielectric", ior=DEFAULT_IOR):
+    """F(cos_d) / F(1) of a Fresnel model: ``dielectric`` (exact), ``schlick`` (same F0) or ``flat`` (1)."""
+    if fresnel == "dielectric":
+        return fresnel_normalised(cos_d, ior)
+    if fresnel == "schlick":
+        f0 = fresnel_dielectric(1.0, ior)
+        return 1.0 + (1.0 / f0 - 1.0) * (1.0 - np.clip(cos_d, 0.0, 1.0)) ** 5
+    if fresnel == "flat":
+        return np.ones_like(np.asarray(cos_d, dtype=float))
+    raise ValueError(f"unknown Fresnel {fresnel!r} (known: {FRESNEL})")
+
+
 MODELS = ("beckmann", "ggx")
 SHADOWING = ("vcavity", "smith", "none")
 FRESNEL = ("dielectric", "schlick", "flat")
@@ -141,15 +162,7 @@ def torrance_sparrow_cos(n_l, n_v, n_h, v_h, rough1, rough2=None, h_t=None, h_b=
         G = 1.0
     else:
         raise ValueError(f"unknown shadowing {shadowing!r} (known: {SHADOWING})")
-    if fresnel == "dielectric":
-        F = fresnel_normalised(v_h, ior)
-    elif fresnel == "schlick":
-        f0 = fresnel_dielectric(1.0, ior)
-        F = 1.0 + (1.0 / f0 - 1.0) * (1.0 - np.clip(v_h, 0.0, 1.0)) ** 5
-    elif fresnel == "flat":
-        F = 1.0
-    else:
-        raise ValueError(f"unknown Fresnel {fresnel!r} (known: {FRESNEL})")
+    F = fresnel_factor(v_h, fresnel, ior)
     out = D * F * G / (4.0 * np.clip(n_v, 1e-6, None))  # f_s * n.l = D F G / (4 n.v)
     return np.where((n_l > 0) & (n_v > 0), out, 0.0)
 

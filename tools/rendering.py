@@ -33,8 +33,10 @@ class _MapCamera(SimCamera):
         return self._pose
 
 
-def scene_from_maps(maps: dict, K, pose, *, mask: np.ndarray | None = None, ior: float = 1.5) -> Scene:
+def scene_from_maps(maps: dict, K, pose, *, mask: np.ndarray | None = None, ior: float | None = None) -> Scene:
     """A renderable scene from estimated (or ground-truth) maps.
+
+    ``ior`` None: each pixel's Fresnel curve follows its rho_s, as the simulator's does.
 
     Needs ``specular_normal``, ``beckmann_m``, ``specular_albedo_coeff`` and
     ``diffuse_albedo``; uses ``tangent``, ``beckmann_m1``/``beckmann_m2`` when

@@ -68,7 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
-from messages.brdf import DEFAULT_IOR, fresnel_dielectric, specular_cos
+from messages.brdf import DEFAULT_IOR, fresnel_dielectric, fresnel_factor, specular_cos, torrance_sparrow_cos
 from messages.patterns import MOMENT_FUNCTIONS, PatternProgram
 from .moments import (ShapedSigma, decode_moments, dot, lobe_covariance, lobe_shape, mean_direction, normalize,
                       normalised, second_moment_tensor)
@@ -114,17 +114,24 @@ def simulate_lobes(program: PatternProgram, directions: np.ndarray, weights: np.
                      None if rough2 is None else np.asarray(rough2)[:, None],
                      tangent=None if tangent is None else tangent[:, None], model=model, ior=ior,
                      shadowing=shadowing, fresnel=fresnel)
-    photos = (R @ program.emission.T).T  # (n_patterns, samples)
-    mom = decode_moments(photos, program.decode, program.moments)
-    E = normalised(mom)
-    mu, r = mean_direction(E)
+    out = _decoded(program, R)
     if not shape:
-        return {"E": E, "r": r, "mu": mu, "A": mom["1"]}
+        return out
+    E, r = out["E"], out["r"]
     Ra = R * weights
     with np.errstate(divide="ignore", invalid="ignore"):
         true = {q: (Ra @ MOMENT_FUNCTIONS[q](directions)) / Ra.sum(-1) for q in ("q0", "q1", "q2", "q-1", "q-2")}
     b, d, c = lobe_shape(second_moment_tensor(true), r, v)
-    return {"E": E, "r": r, "mu": mu, "A": mom["1"], "b": b, "d": d, "c": c}
+    return dict(out, b=b, d=d, c=c)
+
+
+def _decoded(program: PatternProgram, R: np.ndarray) -> dict:
+    """E, r, mu and A of per-LED reflectances R (samples, n_leds) shown the program's patterns."""
+    photos = (R @ program.emission.T).T  # (n_patterns, samples)
+    mom = decode_moments(photos, program.decode, program.moments)
+    E = normalised(mom)
+    mu, r = mean_direction(E)
+    return {"E": E, "r": r, "mu": mu, "A": mom["1"]}
 
 
 def _monotone_inverse(sig: np.ndarray, rough: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -429,6 +436,38 @@ def _forward(program, layout, model, count, rough, *, shape=False, **lobe) -> di
     return out
 
 
+def _forward_curves(program, layout, model, shadowing, count, rough, curves) -> list[dict]:
+    """Like :func:`_forward` for one (distribution, shadowing) and several Fresnel curves at once.
+
+    D and G do not depend on the Fresnel curve: they are evaluated once, and each
+    curve only multiplies by its F(v.h) / F(1) before decoding.
+    """
+    T, M = len(THETA_DEG), len(rough)
+    outs = [{"v": np.empty((T, M, count, 3))} for _ in curves]
+    dirs = layout.directions
+    for ti, th in enumerate(np.radians(THETA_DEG)):
+        v, n = quadrature_geometry(th, count)
+        vv, nn = np.repeat(v[None], M, 0).reshape(-1, 3), np.repeat(n[None], M, 0).reshape(-1, 3)
+        # the dot products by matrix products (no (samples, leds, 3) temporaries)
+        n_l, v_l = nn @ dirs.T, vv @ dirs.T
+        n_v = np.sum(nn * vv, -1, keepdims=True)
+        inv = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * v_l, 1e-12))  # 1 / |l + v|
+        v_h = (1.0 + v_l) * inv
+        base = torrance_sparrow_cos(n_l, n_v, (n_l + n_v) * inv, v_h, np.repeat(rough, count)[:, None], model=model,
+                                    shadowing=shadowing, fresnel="flat")
+        for out, (fresnel, ior) in zip(outs, curves):
+            res = _decoded(program, base * fresnel_factor(v_h, fresnel, ior))
+            out["v"][ti] = vv.reshape(M, count, 3)
+            for k, val in res.items():
+                if isinstance(val, dict):
+                    for q, arr in val.items():
+                        out.setdefault(f"E_{q}", np.empty((T, M, count)))[ti] = arr.reshape(M, count)
+                else:
+                    tail = val.shape[1:]
+                    out.setdefault(k, np.empty((T, M, count) + tail))[ti] = val.reshape((M, count) + tail)
+    return outs
+
+
 def build_lut(program: PatternProgram, layout, *, orientations: int = ORIENTATIONS, ior: float = DEFAULT_IOR,
               key: str = "") -> RoughnessLUT:
     """Build every table for a compiled program on its layout (about ten seconds)."""
@@ -436,18 +475,12 @@ def build_lut(program: PatternProgram, layout, *, orientations: int = ORIENTATIO
         return _build_lut(program, layout, orientations=orientations, ior=ior, key=key)
 
 
-def _member_tables(lut, program, layout, model, member, base_fwd) -> dict:
-    """One member's tables (T, S): the estimator on its lobes, inverted per theta (module docstring, 5.).
+def _member_tables(lut, f: dict, rough: np.ndarray) -> dict:
+    """One member's tables (T, S) from its simulated lobes ``f`` (module docstring, 5.).
 
     rough (m or alpha), shift, A, the tail ratio g = (1 - |E[w]|) / sigma^2 and
     the std of g across orientations.
     """
-    if base_fwd is not None:
-        f, rough = base_fwd, ROUGH
-    else:
-        shadowing, fresnel, ior = member
-        f, rough = _forward(program, layout, model, FAMILY_ORIENTATIONS, FAMILY_ROUGH, shadowing=shadowing,
-                            fresnel=fresnel, ior=ior), FAMILY_ROUGH
     T, S = len(THETA_DEG), len(SIGMA_GRID)
     E = {k[2:]: v for k, v in f.items() if k.startswith("E_")}
     sigma = np.sqrt(np.maximum(lut.estimate_sigma2(E, f["r"], f["v"])[0], 0))
@@ -473,7 +506,7 @@ def _centre(stack: np.ndarray, axis) -> tuple[np.ndarray, np.ndarray]:
     return np.where(ok, (lo + hi) / 2, np.nan), np.where(ok, (hi - lo) / 2, np.nan)
 
 
-def _family_tables(lut, program, layout, model, base_fwd, base_member) -> dict:
+def _family_tables(lut, program, layout, model) -> dict:
     """The family's tables for one distribution (module docstring, 5b.).
 
     Members are FRESNEL_MEMBERS x ROUGH_VARIANTS (shadowing, exact or Schlick curve).
@@ -484,17 +517,12 @@ def _family_tables(lut, program, layout, model, base_fwd, base_member) -> dict:
     renderer's shortcut, not a material: the albedo keeps the physical one);
     and the largest orientation scatter of g.
     """
-    def member(sh, shape, fr, ior):
-        return sh, fr if shape == "exact" or fr == "flat" else "schlick", ior
-
-    done = {}  # the flat curve has no Schlick variant: computed once
-
-    def tables(m):
-        if m not in done:
-            done[m] = _member_tables(lut, program, layout, model, m, base_fwd if m == base_member else None)
-        return done[m]
-
-    grid = [[tables(member(sh, shape, fr, ior)) for sh, shape in ROUGH_VARIANTS] for fr, ior in FRESNEL_MEMBERS]
+    columns = []  # per variant: the tables of every Fresnel member
+    for sh, shape in ROUGH_VARIANTS:
+        curves = [(fr if shape == "exact" or fr == "flat" else "schlick", ior) for fr, ior in FRESNEL_MEMBERS]
+        fwd = _forward_curves(program, layout, model, sh, FAMILY_ORIENTATIONS, FAMILY_ROUGH, curves)
+        columns.append([_member_tables(lut, f, FAMILY_ROUGH) for f in fwd])
+    grid = [[col[i] for col in columns] for i in range(len(FRESNEL_MEMBERS))]
     stack = {k: np.stack([np.stack([m[k] for m in row]) for row in grid]) for k in grid[0][0]}  # (F, G, T, S)
     flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
     v = [ROUGH_VARIANTS.index(x) for x in VARIANTS]  # shift, A and the tail: physical shadowing only
@@ -527,7 +555,6 @@ def _resolution_threshold(sigma: np.ndarray) -> np.ndarray:
 def _build_lut(program, layout, *, orientations, ior, key) -> RoughnessLUT:
     T, S = len(THETA_DEG), len(SIGMA_GRID)
     method = "trace" if {"q-1", "q-2"} <= set(program.moments) else "shaped"
-    base_member = ("vcavity", "dielectric", ior)
     fb = _forward(program, layout, "beckmann", orientations, ROUGH, shape=True, ior=ior)
     nan = lambda: np.full((T, S), np.nan)  # noqa: E731
     lut = RoughnessLUT(key=key or program.hash, method=method, theta=np.radians(THETA_DEG), sigma_grid=SIGMA_GRID,
@@ -555,8 +582,7 @@ def _build_lut(program, layout, *, orientations, ior, key) -> RoughnessLUT:
     if np.isfinite(resid_ok).any():
         lut.resid_limit = float(np.nanpercentile(resid_ok, 99)) * 1.5
     # 5b. the family, Beckmann and GGX: roughness and tail over all members, shift and A per Fresnel member
-    fam = {model: _family_tables(lut, program, layout, model, fb if model == "beckmann" else None, base_member)
-           for model in ("beckmann", "ggx")}
+    fam = {model: _family_tables(lut, program, layout, model) for model in ("beckmann", "ggx")}
     lut.fresnel_f0 = np.array([fresnel_f0(fr, ior) for fr, ior in FRESNEL_MEMBERS])
     lut.m, lut.m_spread = fam["beckmann"]["rough"]
     lut.alpha, lut.alpha_spread = fam["ggx"]["rough"]

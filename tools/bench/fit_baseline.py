@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from messages.brdf import specular_cos
+from messages.brdf import ior_from_f0, specular_cos
 from messages.layouts import even_layout
 from messages.patterns import SETS, compile_program
 from nodes.camera.sim import SimCamera, make_scene, render_patterns
@@ -69,7 +69,8 @@ def model(params, v, a, b, dirs, weights):
     """Specular OLAT values (P, n_leds) for per-pixel (rho_s, tilt, azimuth, log m)."""
     n = normal_from(params, v, a, b)
     m = np.exp(params[:, 3])
-    R = specular_cos(dirs[None], v[:, None], n[:, None], m[:, None])
+    # the Fresnel curve follows rho_s, as the simulator's does (messages.brdf.ior_from_f0)
+    R = specular_cos(dirs[None], v[:, None], n[:, None], m[:, None], ior=ior_from_f0(params[:, 0])[:, None])
     return params[:, :1] * R * weights[None]
 
 

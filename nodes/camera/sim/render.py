@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from messages.brdf import torrance_sparrow_cos
+from messages.brdf import ior_from_f0, torrance_sparrow_cos
 from messages.layouts import Layout
 from .scenes import Scene
 
@@ -53,8 +53,7 @@ def scene_ior(scene: Scene):
     """The Fresnel index per pixel (flat array) or the scene's one number (see ``Scene.ior``)."""
     if scene.ior is not None:
         return float(scene.ior)
-    f0 = np.sqrt(np.clip(scene.specular_albedo.ravel(), 1e-4, 0.998))
-    return ((1 + f0) / (1 - f0)).astype(np.float32)
+    return ior_from_f0(scene.specular_albedo.ravel()).astype(np.float32)
 
 
 def _pick(ior, sel):
