@@ -54,7 +54,8 @@ Construction (:func:`build_lut`):
 
 Tables are cached on disk (``$LIGHTSTAGE_CACHE_DIR`` or
 ``~/.cache/lightstage/lut``) keyed by the program hash (layout hash, pattern
-set, quantised levels), the IOR and the LUT version.
+set, quantised levels), the IOR, the LUT version and a hash of the code that
+builds them (this module, ``messages.brdf``, ``moments``).
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ from messages.patterns import MOMENT_FUNCTIONS, PatternProgram
 from .moments import (ShapedSigma, decode_moments, dot, lobe_covariance, lobe_shape, mean_direction, normalize,
                       normalised, second_moment_tensor)
 
-LUT_VERSION = "lut-9"
+LUT_VERSION = "lut-10"
 THETA_DEG = np.arange(0.0, 86.0, 5.0)
 ROUGH = np.geomspace(0.01, 1.0, 56)
 ANISO_THETA_DEG = np.arange(0.0, 61.0, 10.0)
@@ -99,6 +100,8 @@ FAMILY = tuple((sh, fr if shape == "exact" or fr == "flat" else "schlick", ior) 
                for fr, ior in FRESNEL_MEMBERS)
 FAMILY_ORIENTATIONS = 24
 FAMILY_ROUGH = ROUGH[::2]
+#: The member whose coarse-quadrature tables are checked against the full quadrature (shadowing, Fresnel, IOR).
+REFERENCE = ("vcavity", "dielectric", 1.5)
 
 
 def simulate_lobes(program: PatternProgram, directions: np.ndarray, weights: np.ndarray, v: np.ndarray,
@@ -523,6 +526,15 @@ def _family_tables(lut, program, layout, model) -> dict:
         fwd = _forward_curves(program, layout, model, sh, FAMILY_ORIENTATIONS, FAMILY_ROUGH, curves)
         columns.append([_member_tables(lut, f, FAMILY_ROUGH) for f in fwd])
     grid = [[col[i] for col in columns] for i in range(len(FRESNEL_MEMBERS))]
+    # The coarse quadrature's own error (up to ~6 % in m near m = 0.07) is measured on one reference member
+    # against the full quadrature and removed from every member: the members differ by their model, not by
+    # where their few lobes happened to fall among the LEDs.
+    ref_f, ref_v = FRESNEL_MEMBERS.index(REFERENCE[1:]), ROUGH_VARIANTS.index((REFERENCE[0], "exact"))
+    fine = _member_tables(lut, _forward_curves(program, layout, model, REFERENCE[0], ORIENTATIONS, ROUGH,
+                                               [REFERENCE[1:]])[0], ROUGH)
+    coarse = grid[ref_f][ref_v]
+    offset = {k: np.nan_to_num(fine[k] - coarse[k]) for k in ("rough", "shift", "A", "tail")}
+    grid = [[{k: (t + offset[k] if k in offset else t) for k, t in m.items()} for m in row] for row in grid]
     stack = {k: np.stack([np.stack([m[k] for m in row]) for row in grid]) for k in grid[0][0]}  # (F, G, T, S)
     flat = lambda a: a.reshape((-1,) + a.shape[2:])  # noqa: E731
     v = [ROUGH_VARIANTS.index(x) for x in VARIANTS]  # shift, A and the tail: physical shadowing only
@@ -643,6 +655,17 @@ def _build_aniso(lut: RoughnessLUT, program, layout, *, ior: float, rotations: i
     lut.aniso_m1, lut.aniso_m2 = tab1, tab2
 
 
+def _code_hash() -> str:
+    """Of the code the tables come from (this module, the BRDF, the moments): a changed builder never
+    reads a table the old one cached."""
+    from messages import brdf
+    from . import moments
+    h = hashlib.sha256()
+    for mod in (__file__, brdf.__file__, moments.__file__):
+        h.update(Path(mod).read_bytes())
+    return h.hexdigest()[:10]
+
+
 def cache_dir() -> Path:
     d = Path(os.environ.get("LIGHTSTAGE_CACHE_DIR") or Path.home() / ".cache" / "lightstage") / "lut"
     d.mkdir(parents=True, exist_ok=True)
@@ -653,8 +676,7 @@ def get_lut(program: PatternProgram, layout, *, ior: float = DEFAULT_IOR) -> Rou
     """The tables for ``program`` on ``layout``: from the disk cache, or built and cached."""
     if layout.hash != program.layout_hash:
         raise ValueError(f"program was compiled for layout {program.layout_hash}, not {layout.hash}")
-    family = hashlib.sha256(repr((FAMILY, FAMILY_ORIENTATIONS, ORIENTATIONS)).encode()).hexdigest()[:8]
-    key = f"{program.hash}-ior{ior:g}-family{family}"
+    key = f"{program.hash}-ior{ior:g}-code{_code_hash()}"
     path = cache_dir() / f"{LUT_VERSION}-{key}.npz"
     if path.exists():
         try:

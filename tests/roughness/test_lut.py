@@ -21,10 +21,9 @@ def test_tables_invert_the_forward_simulation(iso):
     prog, lut = iso
     sb = lut.forward["beckmann_sigma"]
     for ti in (0, 6, 9, 12):
-        for mi in range(24, 46, 4):  # resolved lobes, m 0.07-0.35
+        for mi in range(20, 46, 4):  # resolved lobes, m 0.05-0.4
             got = lut.lookup(np.array([np.nanmean(sb[ti, mi])]), np.array([lut.theta[ti]]), ("m", "m_spread"))
-            # the family's tables come from a coarser quadrature (24 orientations, every other m): 1.5 % more
-            assert abs(got["m"][0] - L.ROUGH[mi]) <= got["m_spread"][0] + 0.015 * L.ROUGH[mi]
+            assert abs(got["m"][0] - L.ROUGH[mi]) <= got["m_spread"][0] + 0.01 * L.ROUGH[mi]
             assert got["m_spread"][0] < 0.12 * L.ROUGH[mi]  # the family agrees on m to ~10 %
 
 
