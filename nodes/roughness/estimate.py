@@ -233,15 +233,16 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
             # the lobe's tail from the fourth-order difference of first and second moments
             g = (f32(1) - mo.norm(mu)) / np.maximum(sigma2, f32(1e-12))
             g_noise = None if noise_rel is None else f32(1.5) * noise_rel / np.maximum(sigma2, f32(1e-12))
-            for names in (SHIFT_TABLES, SHIFT_TABLES + ROUGH_TABLES):
+            for names in (SHAPE_TABLES, SHAPE_TABLES + ROUGH_TABLES):
                 # look up, correct the mirror angle by the off-specular shift, look up again
                 look = lut.lookup(sigma, theta, names)
                 tail, tail_unc, shape_w, off_model = _lobe_tail(g, look, g_noise)
                 wf = shape_w[..., None]
                 integrals = (1 - wf) * look["albedo_f"] + wf * look["albedo_ggx_f"]  # (..., Fresnel members)
                 member = _fresnel_member(s_full, integrals, lut.fresnel_f0)
-                shift = _at_member((1 - wf) * look["shift_f"] + wf * look["shift_ggx_f"], member)
-                shift_unc = _at_member((1 - wf) * look["shift_f_spread"] + wf * look["shift_ggx_f_spread"], member)
+                sh = lut.lookup_members(sigma, theta, SHIFT_TABLES, member)
+                shift = (1 - shape_w) * sh["shift_f"] + shape_w * sh["shift_ggx_f"]
+                shift_unc = (1 - shape_w) * sh["shift_f_spread"] + shape_w * sh["shift_ggx_f_spread"]
                 applied = _shrunk(shift, shift_unc)
                 applied = np.where(off_model, f32(0), applied)  # the table's lobes do not fit: no correction
                 theta = np.clip((a_meas - applied) * 0.5, 0, np.pi / 2).astype(f32)
@@ -296,9 +297,10 @@ def _estimate_tile(cap: Capture, spec, diff, rows, names, decode, lut, maps, *, 
     maps["valid"][rows] = conf >= min_confidence
 
 
-#: Tables read per pixel: the shift (first pass), then everything (second pass, at the corrected view angle).
-SHIFT_TABLES = ("shift_f", "shift_f_spread", "shift_ggx_f", "shift_ggx_f_spread", "albedo_f", "albedo_ggx_f",
-                "tail_beckmann", "tail_ggx", "tail_scatter")
+#: Tables read per pixel: what picks the lobe's shape and Fresnel member, and its shift (first pass), then
+#: also the roughness (second pass, at the corrected view angle).
+SHAPE_TABLES = ("albedo_f", "albedo_ggx_f", "tail_beckmann", "tail_ggx", "tail_scatter")
+SHIFT_TABLES = ("shift_f", "shift_f_spread", "shift_ggx_f", "shift_ggx_f_spread")  # read at the pixel's member
 ROUGH_TABLES = ("m", "alpha", "m_spread")
 #: Model uncertainty at which the confidence halves: relative m spread, normal spread (deg).
 MODEL_SCALE = {"m_rel": 0.2, "normal_deg": 5.0}

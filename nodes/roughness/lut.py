@@ -232,6 +232,29 @@ class RoughnessLUT:
             j += width
         return res
 
+    def lookup_members(self, sigma: np.ndarray, theta: np.ndarray, names, member: np.ndarray) -> dict:
+        """Per-member tables (F, T, S) at (theta_v, sigma) and a continuous member index (...,).
+
+        Only the two members that bracket each pixel's index are read (bilinear in
+        (theta_v, sigma), linear between them): a third of what reading all six costs.
+        """
+        F = len(self.fresnel_f0)
+        cache = self.__dict__.setdefault("_stack_cache", {})
+        key = ("members",) + tuple(names)
+        if key not in cache:  # rows (cell * F + member): one gather per corner and member for every table
+            cache[key] = np.ascontiguousarray(
+                np.stack([np.moveaxis(getattr(self, n), 0, -1).reshape(-1) for n in names], axis=-1),
+                dtype=np.float32)
+        stacked = cache[key]
+        lo = np.clip(member.astype(np.intp), 0, F - 2)
+        w = (member - lo).astype(np.float32)[..., None]
+        a = _interp2(stacked, self.theta, theta, self.sigma_grid, sigma, clamp_a=True, rows_per_cell=F, row=lo)
+        b = _interp2(stacked, self.theta, theta, self.sigma_grid, sigma, clamp_a=True, rows_per_cell=F, row=lo + 1)
+        b -= a
+        b *= w
+        a += b
+        return {name: a[..., j] for j, name in enumerate(names)}
+
     def per_theta(self, name: str, theta: np.ndarray) -> np.ndarray:
         i, w = _locate(self.theta, theta, clamp=True)
         tab = getattr(self, name)
@@ -368,20 +391,28 @@ def _locate(grid: np.ndarray, x, *, clamp: bool = False) -> tuple[np.ndarray, np
     return i, (w if clamp else np.where(inside, w, np.float32(np.nan)))
 
 
-def _interp2(stacked: np.ndarray, grid_a, a, grid_b, b, *, clamp_a: bool = False, clamp_b: bool = False):
-    """Bilinear interpolation of tables stacked as (len(grid_a) * len(grid_b), k): result (..., k)."""
+def _interp2(stacked: np.ndarray, grid_a, a, grid_b, b, *, clamp_a: bool = False, clamp_b: bool = False,
+             rows_per_cell: int = 1, row=None):
+    """Bilinear interpolation of tables stacked as (len(grid_a) * len(grid_b), k): result (..., k).
+
+    With ``rows_per_cell`` R, each grid cell holds R rows and ``row`` (an int array
+    shaped like ``a``) picks one of them per point (per-member tables).
+    """
     ai, aw = _locate(grid_a, a, clamp=clamp_a)
     bi, bw = _locate(grid_b, b, clamp=clamp_b)
     nb = len(grid_b)
     ai *= nb
     ai += bi
     base = ai.ravel()
+    R = rows_per_cell
+    if R != 1:
+        base = base * R + np.asarray(row).ravel()
     shape = bi.shape + (stacked.shape[1],)
     c00 = stacked.take(base, axis=0).reshape(shape)
-    c01 = stacked.take(base + 1, axis=0).reshape(shape)
-    base += nb
+    c01 = stacked.take(base + R, axis=0).reshape(shape)
+    base += nb * R
     c10 = stacked.take(base, axis=0).reshape(shape)
-    base += 1
+    base += R
     c11 = stacked.take(base, axis=0).reshape(shape)
     aw, bw = aw[..., None], bw[..., None]
     c01 -= c00

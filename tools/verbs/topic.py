@@ -91,6 +91,7 @@ class RateWindow:
     received: int = 0
     gaps: int = 0
     _last: dict = field(default_factory=dict)
+    _reported: int = 0  # messages received at the previous report
 
     def add(self, meta: Meta, t: float) -> None:
         self.received += 1
@@ -105,9 +106,18 @@ class RateWindow:
         if len(self.stamps) > self.size:
             del self.stamps[0], self.seqs[0], self.sizes[0]
 
-    def report(self) -> dict:
+    def report(self, now: float | None = None) -> dict:
+        """Statistics of the window; once a burst has ended, ``stale`` and how long ago the last one came
+        (not the old average again: ros2's ``topic hz`` says "no new messages" too)."""
         n = len(self.stamps)
         out = {"received": self.received, "dropped_here": self.gaps}
+        fresh = self.received > self._reported
+        self._reported = self.received
+        if not fresh:
+            out["stale"] = True
+            if n and now is not None:
+                out["since_last_s"] = now - self.stamps[-1]
+            return out
         if n >= 2:
             dt = self.stamps[-1] - self.stamps[0]
             intervals = np.diff(self.stamps)
@@ -136,7 +146,7 @@ def run_hz(args) -> int:
             if time.monotonic() >= next_report:
                 next_report += args.period
                 reports += 1
-                rep = window.report()
+                rep = window.report(time.monotonic())
                 try:
                     subs = client.request("topic_info", topic=args.topic)["subscribers"]
                     rep["graph_drops"] = sum(s["drops"] for s in subs)
@@ -150,6 +160,8 @@ def run_hz(args) -> int:
                           f"window: {rep['window']}  bandwidth: {rep['bandwidth_Bps'] / 1e6:.2f} MB/s  "
                           f"dropped here: {rep['dropped_here']}  dropped in graph: {rep.get('graph_drops', '?')}",
                           flush=True)
+                elif "since_last_s" in rep:
+                    print(f"no new messages (the last one {rep['since_last_s']:.1f} s ago)", flush=True)
                 else:
                     print("no new messages", flush=True)
     except KeyboardInterrupt:
