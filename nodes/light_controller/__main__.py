@@ -53,6 +53,7 @@ class LightController(NodeLogic):
         self.setups: dict[str, dict] = {}  # session -> its pattern set, polarizations, scene
         self.backend = self._make_backend()
         self.device_ok = False
+        self.opened = False  # the device opened once: only then can it be lit, and need turning off
         self.sequencer = sq.Sequencer(sq.Timing(p["settle_s"], p["frame_timeout_s"], p["ready_timeout_s"],
                                                 p["reruns"]))
         self.driver = Driver(self.ctx, self.sequencer, self._execute)
@@ -80,6 +81,7 @@ class LightController(NodeLogic):
             self.ctx.log.error("lights.device", str(exc), backend=self.backend.name)
             return False
         self.device_ok = True
+        self.opened = True
         self.ctx.log.info("lights.device", f"{self.backend.name} lights ready", **{k: str(v) for k, v in info.items()})
         try:
             self.backend.off()
@@ -259,6 +261,10 @@ class LightController(NodeLogic):
     # ------------------------------------------------------------ device
 
     def _lights_off(self, why: str) -> None:
+        if not self.opened:
+            # a device that never opened was never lit: nothing to turn off, and no error to report again
+            self.ctx.log.info("lights.off", f"lights off ({why}): the {self.backend.name} device was never opened")
+            return
         try:
             self.backend.off()
         except LightDeviceError as exc:

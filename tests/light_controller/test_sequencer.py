@@ -65,3 +65,14 @@ def test_ready_timeout_zero_lights_at_once_for_cameras_without_the_handshake():
     node.start_session()
     ctx.advance(0.0)
     assert [s.step for s in ctx.of("state")] == [0]
+
+
+def test_shutdown_of_lights_that_never_opened_reports_no_second_error(tmp_path):
+    """A serial port that is not there: one error when it fails to open, none at shutdown for the lights-off
+    that cannot matter (it used to log "could not turn the lights off" as an ERROR)."""
+    ctx, node = controller(backend="serial", serial_port=str(tmp_path / "no-such-port"))
+    assert not node.device_ok
+    node.on_stop()
+    errors = [entry for entry in ctx.logs if entry["level"] == "error"]
+    assert len(errors) == 1 and errors[0]["event"] == "lights.device", errors
+    assert any(entry["event"] == "lights.off" and "never opened" in entry["text"] for entry in ctx.logs)
