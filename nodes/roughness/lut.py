@@ -33,16 +33,20 @@ Construction (:func:`build_lut`):
    the tail ratio g = (1 - |E[w]|) / sigma^2 and the spread of sigma across
    orientations are carried along the same grid, so one bilinear lookup in
    (theta_v, sigma) gives them all.
-5b. Not one lobe but a family (``FAMILY``): V-cavity and Smith shadowing times
-   exact dielectric Fresnel at IOR 1.33, 1.5, 2.0 and a flat Fresnel (the
-   limit conductors tend to), for Beckmann and for GGX distributions. Step 5
-   runs for every member (24 orientations, every other m); each table stores
-   the family's centre (midpoint of its range) and half-range. The estimator
-   reads m, the shift and A at the centre and reports the half-range as the
-   model uncertainty; the two distributions' tail ratios g tell Beckmann-like
-   from GGX-like lobes (the fourth-order signal: for a narrow lobe
-   1 - |E[w]| = E[theta^2] / 2 - E[theta^4] / 24 + ..., while sigma^2 from
-   the second-order patterns weighs E[theta^4] differently).
+5b. Not one lobe but a family: Beckmann and GGX distributions, each with
+   V-cavity and separable Smith shadowing (and, for the roughness tables
+   only, none) times the exact and Schlick Fresnel curves, at six Fresnel
+   members from F0 = 0.02 (water) to 1 (``FRESNEL_MEMBERS``). Step 5 runs for
+   every member on a coarser quadrature (24 orientations, every other m,
+   corrected against the full quadrature on ``REFERENCE``); m, alpha and the
+   tail ratio keep the family's centre (midpoint) and half-range; the shift
+   and the lobe integral are kept per Fresnel member (centre and half-range
+   over its variants), so the estimator can pick the member from the data
+   (S[full] / A_k = F0_k) and apply only the part of the shift the variants
+   agree on. The two distributions' tail ratios tell Beckmann-like from
+   GGX-like lobes (the fourth-order signal: for a narrow lobe 1 - |E[w]| =
+   E[theta^2] / 2 - E[theta^4] / 24 + ..., while sigma^2 from the
+   second-order patterns weighs E[theta^4] differently).
 6. Lighting resolution: the estimated sigma of unresolved lobes (m <= 0.05,
    a lobe on one or two LEDs of a ~150-light sphere) is recorded; its 99th
    percentile per theta_v over the quadrature is the threshold below which a
@@ -96,8 +100,6 @@ VARIANTS = tuple((sh, shape) for sh in SHADOWING for shape in ("exact", "schlick
 #: The roughness tables also span no shadowing at all (G = 1, the bound every G lies under): how much
 #: shadowing a surface has moves sigma(m) most for heavy-tailed lobes, and the data cannot tell it.
 ROUGH_VARIANTS = VARIANTS + (("none", "exact"),)
-FAMILY = tuple((sh, fr if shape == "exact" or fr == "flat" else "schlick", ior) for sh, shape in ROUGH_VARIANTS
-               for fr, ior in FRESNEL_MEMBERS)
 FAMILY_ORIENTATIONS = 24
 FAMILY_ROUGH = ROUGH[::2]
 #: The member whose coarse-quadrature tables are checked against the full quadrature (shadowing, Fresnel, IOR).
@@ -174,21 +176,17 @@ class RoughnessLUT:
     aniso_grid: np.ndarray | None = None
     aniso_m1: np.ndarray | None = None  # [theta, sigma1 index, sigma2 index]
     aniso_m2: np.ndarray | None = None
-    # the lobe family's half-range of each table (and the GGX family's tables): see _family_tables
+    # the lobe family's tables (see _family_tables): m's half-range, per-Fresnel-member shift and lobe integral
     m_spread: np.ndarray | None = None
-    alpha_spread: np.ndarray | None = None
     fresnel_f0: np.ndarray | None = None  # (F,) F0 of the Fresnel members
     shift_f: np.ndarray | None = None  # [member, theta, sigma]: Beckmann family, centre over shadowing
     shift_f_spread: np.ndarray | None = None  # half-range over shadowing
     albedo_f: np.ndarray | None = None
-    albedo_f_spread: np.ndarray | None = None
     shift_ggx_f: np.ndarray | None = None
     shift_ggx_f_spread: np.ndarray | None = None
     albedo_ggx_f: np.ndarray | None = None
     tail_beckmann: np.ndarray | None = None  # g = (1 - |E[w]|) / sigma^2 of Beckmann lobes
-    tail_beckmann_spread: np.ndarray | None = None
     tail_ggx: np.ndarray | None = None  # and of GGX lobes: heavier tails, larger g
-    tail_ggx_spread: np.ndarray | None = None
     tail_scatter: np.ndarray | None = None  # std of g across lobe orientations (the LED discretisation)
     diffuse_irradiance: np.ndarray | None = None  # [polar, azimuth]: sum_k emission_full cos+ / pi
     diffuse_bias: np.ndarray | None = None  # [polar, azimuth, 3]: true normal minus measured mean direction
@@ -315,10 +313,9 @@ class RoughnessLUT:
 
     _ARRAYS = ("theta", "sigma_grid", "shape_d", "shape_c", "m", "alpha", "albedo_integral", "shift", "spread",
                "sigma_max", "resolved_sigma", "aniso_theta", "aniso_grid", "aniso_m1", "aniso_m2",
-               "diffuse_irradiance", "diffuse_bias", "m_spread", "alpha_spread", "fresnel_f0", "shift_f",
-               "shift_f_spread", "albedo_f", "albedo_f_spread", "shift_ggx_f", "shift_ggx_f_spread", "albedo_ggx_f",
-               "tail_beckmann",
-               "tail_beckmann_spread", "tail_ggx", "tail_ggx_spread", "tail_scatter")
+               "diffuse_irradiance", "diffuse_bias", "m_spread", "fresnel_f0", "shift_f", "shift_f_spread",
+               "albedo_f", "shift_ggx_f", "shift_ggx_f_spread", "albedo_ggx_f", "tail_beckmann", "tail_ggx",
+               "tail_scatter")
 
     def save(self, path: Path) -> None:
         arrays = {k: getattr(self, k) for k in self._ARRAYS if getattr(self, k) is not None}
@@ -459,15 +456,20 @@ def _forward(program, layout, model, count, rough, *, shape=False, **lobe) -> di
         vv, nn = np.repeat(v[None], M, 0).reshape(-1, 3), np.repeat(n[None], M, 0).reshape(-1, 3)
         res = simulate_lobes(program, layout.directions, layout.weights, vv, nn, np.repeat(rough, count),
                              model=model, shape=shape, **lobe)
-        out["v"][ti] = vv.reshape(M, count, 3)
-        for k, val in res.items():
-            if isinstance(val, dict):
-                for q, arr in val.items():
-                    out.setdefault(f"E_{q}", np.empty((T, M, count)))[ti] = arr.reshape(M, count)
-            elif val is not None:
-                tail = val.shape[1:]
-                out.setdefault(k, np.empty((T, M, count) + tail))[ti] = val.reshape((M, count) + tail)
+        _store(out, ti, vv, res, T, M, count)
     return out
+
+
+def _store(out: dict, ti: int, vv: np.ndarray, res: dict, T: int, M: int, count: int) -> None:
+    """Row ``ti`` of (T, M, count) arrays from one view angle's simulated lobes (moments as ``E_<name>``)."""
+    out["v"][ti] = vv.reshape(M, count, 3)
+    for k, val in res.items():
+        if isinstance(val, dict):
+            for q, arr in val.items():
+                out.setdefault(f"E_{q}", np.empty((T, M, count)))[ti] = arr.reshape(M, count)
+        elif val is not None:
+            tail = val.shape[1:]
+            out.setdefault(k, np.empty((T, M, count) + tail))[ti] = val.reshape((M, count) + tail)
 
 
 def _forward_curves(program, layout, model, shadowing, count, rough, curves) -> list[dict]:
@@ -490,15 +492,7 @@ def _forward_curves(program, layout, model, shadowing, count, rough, curves) -> 
         base = torrance_sparrow_cos(n_l, n_v, (n_l + n_v) * inv, v_h, np.repeat(rough, count)[:, None], model=model,
                                     shadowing=shadowing, fresnel="flat")
         for out, (fresnel, ior) in zip(outs, curves):
-            res = _decoded(program, base * fresnel_factor(v_h, fresnel, ior))
-            out["v"][ti] = vv.reshape(M, count, 3)
-            for k, val in res.items():
-                if isinstance(val, dict):
-                    for q, arr in val.items():
-                        out.setdefault(f"E_{q}", np.empty((T, M, count)))[ti] = arr.reshape(M, count)
-                else:
-                    tail = val.shape[1:]
-                    out.setdefault(k, np.empty((T, M, count) + tail))[ti] = val.reshape((M, count) + tail)
+            _store(out, ti, vv, _decoded(program, base * fresnel_factor(v_h, fresnel, ior)), T, M, count)
     return outs
 
 
@@ -628,12 +622,11 @@ def _build_lut(program, layout, *, orientations, ior, key) -> RoughnessLUT:
     fam = {model: _family_tables(lut, program, layout, model) for model in ("beckmann", "ggx")}
     lut.fresnel_f0 = np.array([fresnel_f0(fr, ior) for fr, ior in FRESNEL_MEMBERS])
     lut.m, lut.m_spread = fam["beckmann"]["rough"]
-    lut.alpha, lut.alpha_spread = fam["ggx"]["rough"]
-    lut.tail_beckmann, lut.tail_beckmann_spread = fam["beckmann"]["tail"]
-    lut.tail_ggx, lut.tail_ggx_spread = fam["ggx"]["tail"]
+    lut.alpha = fam["ggx"]["rough"][0]
+    lut.tail_beckmann, lut.tail_ggx = fam["beckmann"]["tail"][0], fam["ggx"]["tail"][0]
     lut.tail_scatter = np.fmax(fam["beckmann"]["tail_scatter"], fam["ggx"]["tail_scatter"])
     lut.shift_f, lut.shift_f_spread = fam["beckmann"]["shift"]
-    lut.albedo_f, lut.albedo_f_spread = fam["beckmann"]["A"]
+    lut.albedo_f = fam["beckmann"]["A"][0]
     lut.shift_ggx_f, lut.shift_ggx_f_spread = fam["ggx"]["shift"]
     lut.albedo_ggx_f, _ = fam["ggx"]["A"]
     # the tables of the base member (for reports and the plain lookups)

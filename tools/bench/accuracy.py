@@ -29,18 +29,11 @@ from messages.patterns import SETS, compile_program
 from nodes.camera.sim import SimCamera, make_scene, render_patterns
 from nodes.roughness.estimate import Capture, estimate_maps
 from nodes.roughness.lut import get_lut
+from tools.validation.measure import angle_deg
 from tools.validation.renderer import Sensor, expose
 
 M_BINS = [(0.03, 0.05), (0.075, 0.1), (0.125, 0.15), (0.2, 0.25), (0.3, 0.35), (0.4, 0.5), (0.6, 0.6)]
 THETA_BINS = [(0, 30), (30, 45), (45, 60), (60, 75)]
-
-
-def angle(a, b, axis=False):
-    """Angle between unit vectors in degrees, accurate near 0 (atan2 of |a x b| and a.b)."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    d = np.sum(a * b, -1)
-    c = np.linalg.norm(np.cross(a, b), axis=-1)
-    return np.degrees(np.arctan2(c, np.abs(d) if axis else d))
 
 
 def run(layout, set_name: str, size: int, *, scene="chart", noise=0.0, seed=0, **scene_kw):
@@ -61,7 +54,7 @@ def run(layout, set_name: str, size: int, *, scene="chart", noise=0.0, seed=0, *
 def binned(sc, maps, theta):
     rows = []
     iso = sc.mask & ~sc.anisotropic
-    nerr = angle(maps["specular_normal"], sc.normal)
+    nerr = angle_deg(maps["specular_normal"], sc.normal)
     mrel = np.abs(maps["beckmann_m"] / sc.m1 - 1)
     arel = np.abs(maps["specular_albedo_coeff"] / sc.specular_albedo - 1)
     for lo, hi in M_BINS:
@@ -95,7 +88,7 @@ def own_simulator(layout, size: int) -> tuple[list, list, list]:
 
     s = sel(0.1, 0.3, 45)
     target("specular normal median error (deg)", "m in [0.1, 0.3], view <= 45 deg",
-           np.median(angle(maps["specular_normal"][s], sc.normal[s])), 0.5)
+           np.median(angle_deg(maps["specular_normal"][s], sc.normal[s])), 0.5)
     s = sel(0.1, 0.5, 60)
     target("Beckmann m median relative error", "m in [0.1, 0.5], view <= 60 deg",
            np.nanmedian(np.abs(maps["beckmann_m"][s] / sc.m1[s] - 1)), 0.05)
@@ -116,13 +109,13 @@ def own_simulator(layout, size: int) -> tuple[list, list, list]:
     scd, mapsd = run(layout, "isotropic", 256, scene="sphere", rho_s=0.0)
     s = scd.mask & (np.degrees(scd.view_angle()) <= 85)
     target("diffuse normal median error (deg)", "Lambertian, unoccluded",
-           np.median(angle(mapsd["diffuse_normal"][s], scd.normal[s])), 1.0)
+           np.median(angle_deg(mapsd["diffuse_normal"][s], scd.normal[s])), 1.0)
 
     sca, mapsa = run(layout, "anisotropic", size)
     tha = np.degrees(sca.view_angle())
     s = sca.anisotropic & np.isclose(sca.m1, 0.1) & np.isclose(sca.m2, 0.3) & (tha <= 20)
     target("anisotropic tangent median error (deg)", "m = (0.1, 0.3), view <= 20 deg",
-           np.median(angle(mapsa["tangent"][s], sca.tangent[s], axis=True)), 3.0)
+           np.median(angle_deg(mapsa["tangent"][s], sca.tangent[s], axis=True)), 3.0)
     target("anisotropic m1 median relative error", "m = (0.1, 0.3), view <= 20 deg",
            np.nanmedian(np.abs(mapsa["beckmann_m1"][s] / 0.1 - 1)), 0.10)
     target("anisotropic m2 median relative error", "m = (0.1, 0.3), view <= 20 deg",
@@ -195,7 +188,6 @@ def independent(layout, *, pixels: int = 256) -> tuple[list, dict]:
                 sum(r["shape_identified"] * r["pixels"] for r in sel) / sum(r["pixels"] for r in sel), 3),
                 "patches_identified": round(float(np.mean(patches)), 3)})
     # the anisotropic case: a Beckmann lobe (height-correlated Smith, exact Fresnel) with m = (0.1, 0.3)
-    from tools.validation.measure import angle_deg
     from tools.validation.renderer import FAMILY
     an = measure(layout, materials=FAMILY[:1], roughness=(0.1,), views=((0, 20),), anisotropy=3.0,
                  pattern_set="anisotropic", pixels=pixels)
