@@ -28,7 +28,7 @@ test: $(STAMP)
 
 ## benchmarks (each prints one JSON line last)
 bench: $(STAMP)
-	$(BIN)/python -m tools.bench.transport
+	$(BIN)/python -m lightstage.tools.bench.transport
 
 ## long soaks, not part of `make test`
 soak: $(STAMP)

@@ -45,7 +45,7 @@ class Launched:
     def __init__(self, launch_file: Path, overrides: list[str], env: dict, log: Path):
         self.log_path = log
         self._log = open(log, "w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "launch", str(launch_file), *overrides],
+        self.proc = subprocess.Popen([sys.executable, "-m", "lightstage.tools.cli", "launch", str(launch_file), *overrides],
                                      cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True)
         self._client = None
@@ -56,7 +56,7 @@ class Launched:
         return self.log_path.read_text()
 
     def client(self, timeout_s: float = 20.0):
-        from tools.client import GraphClient, GraphError
+        from lightstage.tools.client import GraphClient, GraphError
         deadline = time.monotonic() + timeout_s
         while self._client is None:
             try:

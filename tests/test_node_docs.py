@@ -4,12 +4,12 @@ import importlib
 
 import pytest
 
-from tools.launch import available_types, node_spec
+from lightstage.tools.launch import available_types, node_spec
 
 
 @pytest.mark.parametrize("node_type", available_types())
 def test_docstring_names_every_port_and_schema(node_type):
-    doc = importlib.import_module(f"nodes.{node_type}").__doc__
+    doc = importlib.import_module(f"lightstage.nodes.{node_type}").__doc__
     spec = node_spec(node_type)
     assert "Subscribes" in doc or "subscribes" in doc
     assert "Publishes" in doc or "publishes" in doc

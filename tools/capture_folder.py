@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from messages.types import Frame
+from lightstage.messages.types import Frame
 
 FORMAT = "lightstage-capture/1"
 FRAME_FIELDS = ("exposure_s", "gain", "black_level", "white_level")
@@ -95,7 +95,7 @@ def read_image(path: Path) -> np.ndarray:
     if not stat.S_ISREG(st.st_mode):
         raise ManifestError(f"{path}: not a regular file (a FIFO, device or folder cannot be a photograph)")
     if path.suffix.lower() == ".exr":
-        from nodes.roughness.mapfiles import read_exr
+        from lightstage.nodes.roughness.mapfiles import read_exr
         try:
             img = read_exr(path)
         except Exception as exc:  # noqa: BLE001 - OpenEXR raises several types for damaged files
@@ -129,7 +129,7 @@ def _exposure_fields(d, inherited: dict) -> dict:
 
 
 def _pose(d, key: str) -> np.ndarray:
-    from messages.document import line_of
+    from lightstage.messages.document import line_of
     pose = np.asarray(d.take(key, list, length=16, minimum=-1e6, maximum=1e6), float).reshape(4, 4)
     R = pose[:3, :3]
     if not np.allclose(pose[3], [0, 0, 0, 1]) or not np.allclose(R.T @ R, np.eye(3), atol=1e-4) \
@@ -140,7 +140,7 @@ def _pose(d, key: str) -> np.ndarray:
 
 
 def _intrinsics(d, key: str) -> np.ndarray:
-    from messages.document import line_of
+    from lightstage.messages.document import line_of
     vals = d.take(key, list, length=(4, 9), minimum=-1e7, maximum=1e7)
     K = np.array([[vals[0], 0, vals[2]], [0, vals[1], vals[3]], [0, 0, 1]], float) if len(vals) == 4 else \
         np.asarray(vals, float).reshape(3, 3)
@@ -152,12 +152,12 @@ def _intrinsics(d, key: str) -> np.ndarray:
 
 def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
     """Read and check a capture folder (see module docstring); every problem is a ManifestError naming it."""
-    from messages.document import DocumentError, load as load_doc
-    from nodes.camera.linearity import assess
-    from nodes.camera.response import ResponseCurve, ResponseError
-    from messages.layouts import LayoutError, layout_from_spec
-    from messages.names import UnsafeName, check_session_id, inside, path_component
-    from messages.patterns import CATALOG, PatternError, pattern_set
+    from lightstage.messages.document import DocumentError, load as load_doc
+    from lightstage.nodes.camera.linearity import assess
+    from lightstage.nodes.camera.response import ResponseCurve, ResponseError
+    from lightstage.messages.layouts import LayoutError, layout_from_spec
+    from lightstage.messages.names import UnsafeName, check_session_id, inside, path_component
+    from lightstage.messages.patterns import CATALOG, PatternError, pattern_set
 
     folder = Path(folder)
     mpath = _manifest_path(folder)
@@ -182,7 +182,7 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
             raise ManifestError(f"{where}:{doc.line('camera')}: camera: {exc}") from None
         rig = None
         if "rig" in doc:
-            from messages.rig import RigError, load_rig
+            from lightstage.messages.rig import RigError, load_rig
             name = doc.take("rig", str)
             try:
                 rig = load_rig(inside(folder, name))
@@ -261,7 +261,7 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
         defaults = _exposure_fields(defaults_doc, {"gain": 1.0, "black_level": 0.0})
         defaults_doc.finish()
         scene_doc = doc.sub("scene")
-        from messages.document import to_python
+        from lightstage.messages.document import to_python
         scene = to_python(scene_doc.node) if scene_doc is not None else {}
         frame_docs = [doc.doc_at("frames", i, n) for i, n in doc.items_list("frames")]
         doc.finish()
@@ -362,8 +362,8 @@ def export_session(recording, session: str, out: Path, *, camera: str | None = N
 
     A damaged recording is refused (ValueError naming the damage) unless ``skip_damaged``: then what it
     still holds is written, and the folders' manifests say which photographs are missing."""
-    from messages.wire import decode
-    from messages.recording import open_recording
+    from lightstage.messages.wire import decode
+    from lightstage.messages.recording import open_recording
 
     rec = open_recording(recording)
     start = None
@@ -372,8 +372,8 @@ def export_session(recording, session: str, out: Path, *, camera: str | None = N
     if rec.damage and not skip_damaged:
         raise ValueError(f"the recording is damaged ({len(rec.damage)} part(s): {rec.damage[0]}{' ...' if len(rec.damage) > 1 else ''}); "
                          f"`--skip-damaged` exports what it still holds")
-    from messages.recording import RecordingError
-    from messages.wire import DecodeError
+    from lightstage.messages.recording import RecordingError
+    from lightstage.messages.wire import DecodeError
     unreadable = 0
     for i, m in enumerate(msgs):
         try:
@@ -398,7 +398,7 @@ def export_session(recording, session: str, out: Path, *, camera: str | None = N
                          f"{', '.join(k.split(':', 1)[1] for k in known) or 'none'})")
     if not frames:
         raise ValueError(f"session {session!r} has no frames" + (f" from camera {camera!r}" if camera else ""))
-    from messages.names import check_session_id, inside, path_component
+    from lightstage.messages.names import check_session_id, inside, path_component
     check_session_id(session)
     written = []
     for cam, shots in sorted(frames.items()):
@@ -422,7 +422,7 @@ def write_folder(folder: Path, shots, *, session: str, camera: str, layout: dict
     """Write a capture folder. ``shots``: (pattern, polarization, image, fields) with the
     fields of FRAME_FIELDS; ``layout`` a Layout dict (written to layout.json) or a generated name."""
     import yaml
-    from nodes.roughness.mapfiles import write_exr, write_png
+    from lightstage.nodes.roughness.mapfiles import write_exr, write_png
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -464,8 +464,8 @@ def process_folder(folder: Path, out_root: Path | None, *, workers: int | None =
 
     Returns (MapsResult, sidecar, CaptureFolder).
     """
-    from nodes.roughness.pipeline import SessionInfo, process
-    from nodes.separator.separate import PairError, separate
+    from lightstage.nodes.roughness.pipeline import SessionInfo, process
+    from lightstage.nodes.separator.separate import PairError, separate
 
     cap = load_folder(folder, progress=progress)
     by = {(f.pattern, f.polarization): f for f in cap.frames}

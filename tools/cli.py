@@ -33,9 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="noun", metavar="COMMAND")
     for name in VERBS:
         try:
-            mod = importlib.import_module(f"tools.verbs.{name}")
+            mod = importlib.import_module(f"lightstage.tools.verbs.{name}")
         except ModuleNotFoundError as exc:
-            if exc.name == f"tools.verbs.{name}":
+            if exc.name == f"lightstage.tools.verbs.{name}":
                 continue  # not built yet
             raise
         mod.register(sub)

@@ -11,9 +11,9 @@ from typing import Iterator
 
 import zmq
 
-from messages.control import QUERY_TOPIC, Query, QueryReply, decode_control, encode_control, plain
-from messages.wire import DecodeError, Message, Meta, decode, new_pub_id
-from tools.launch.registry import RunDirError, running_graphs
+from lightstage.messages.control import QUERY_TOPIC, Query, QueryReply, decode_control, encode_control, plain
+from lightstage.messages.wire import DecodeError, Message, Meta, decode, new_pub_id
+from lightstage.tools.launch.registry import RunDirError, running_graphs
 
 
 class GraphError(RuntimeError):
@@ -79,7 +79,7 @@ class GraphClient:
 
     def attachment(self):
         """This graph as an :class:`~tools.launch.graph.AttachedGraph`: its topics and their publishers."""
-        from tools.launch.graph import AttachedGraph
+        from lightstage.tools.launch.graph import AttachedGraph
         topics = {t["name"]: {"schema": t["schema"],
                               "publishers": {p["node"]: p["endpoints"] for p in t["publishers"] if not p.get("attached")}}
                   for t in self.request("topics")}

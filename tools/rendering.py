@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from messages.layouts import Layout
-from nodes.camera.sim.render import render_emissions
-from nodes.camera.sim.scenes import Scene, SimCamera
+from lightstage.messages.layouts import Layout
+from lightstage.nodes.camera.sim.render import render_emissions
+from lightstage.nodes.camera.sim.scenes import Scene, SimCamera
 
 
 class _MapCamera(SimCamera):
@@ -122,7 +122,7 @@ def truth_maps(scene: Scene) -> dict:
 
 def simulated_truth(sidecar: dict) -> Scene | None:
     """The simulated scene a maps folder was captured from (None for a real capture)."""
-    from nodes.camera.sim.scenes import make_scene
+    from lightstage.nodes.camera.sim.scenes import make_scene
     desc = dict(sidecar.get("scene") or {})
     if not desc or sidecar.get("backend", "sim") != "sim":
         return None
@@ -154,7 +154,7 @@ def light_emission(layout: Layout, *, led: int | None = None, direction=None, pa
                        np.ones(1, bool))
         return point, point.weights.copy(), "dir_" + "_".join(f"{x:+.2f}" for x in d)
     if pattern is not None:
-        from messages.patterns import compile_program
+        from lightstage.messages.patterns import compile_program
         prog = compile_program(layout, ["full"] + ([pattern] if pattern != "full" else []), bit_depth)
         return layout, prog.emission[prog.index(pattern)], f"pattern_{pattern}"
     raise ValueError("choose a light: an LED, a direction or a pattern")

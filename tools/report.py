@@ -54,9 +54,9 @@ def _to8(img16: np.ndarray) -> np.ndarray:
 
 def analyse(folder: Path, photo: np.ndarray | None = None) -> dict:
     """Everything the report shows, as arrays and numbers."""
-    from messages.layouts import Layout
-    from nodes.roughness.mapfiles import read_maps
-    from tools.rendering import compare, nearest_led, olat_emission, render_scene, scene_from_maps, simulated_truth
+    from lightstage.messages.layouts import Layout
+    from lightstage.nodes.roughness.mapfiles import read_maps
+    from lightstage.tools.rendering import compare, nearest_led, olat_emission, render_scene, scene_from_maps, simulated_truth
 
     maps, side = read_maps(folder)
     K = np.asarray(side["intrinsics"]).reshape(3, 3)
@@ -98,8 +98,8 @@ def analyse(folder: Path, photo: np.ndarray | None = None) -> dict:
 def _panels(a: dict) -> list[tuple[str, np.ndarray]]:
     """Map previews at the maps' resolution: (title, uint8 image)."""
     import cv2
-    from nodes.roughness.mapfiles import preview
-    from nodes.roughness.estimate import FLAGS
+    from lightstage.nodes.roughness.mapfiles import preview
+    from lightstage.nodes.roughness.estimate import FLAGS
     maps = a["maps"]
     # where there is any signal at all: the background is noise, not a map
     signal = (maps["flags"] & (FLAGS["no_signal"] | FLAGS["low_signal"])) == 0 if "flags" in maps else \

@@ -27,10 +27,10 @@ from collections import deque
 
 import numpy as np
 
-from messages.geometry import distortion_coefficients, flat
-from messages.rig import RigError, load_rig
-from messages.types import Frame, FrameNotice, LightState, SessionStart
-from nodes.runtime import NodeLogic, main
+from lightstage.messages.geometry import distortion_coefficients, flat
+from lightstage.messages.rig import RigError, load_rig
+from lightstage.messages.types import Frame, FrameNotice, LightState, SessionStart
+from lightstage.nodes.runtime import NodeLogic, main
 from .backends import BACKENDS, CameraUnavailable, CaptureFailed, Shot
 from .exposure import next_exposure
 from .linearity import assess

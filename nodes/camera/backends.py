@@ -78,7 +78,7 @@ class CameraBackend:
 
     def geometry(self) -> tuple[np.ndarray, np.ndarray]:
         """(K 3x3, world-from-camera pose 4x4) from the node's calibration parameters."""
-        from messages.geometry import intrinsics_matrix, look_at_pose
+        from lightstage.messages.geometry import intrinsics_matrix, look_at_pose
         p = self.params
         w, h = self.image_size()
         if p["intrinsics"]:
@@ -101,7 +101,7 @@ class SimBackend(CameraBackend):
 
     def open(self) -> dict:
         if self.params["truth"]:
-            from messages.rig import RigError, load_rig
+            from lightstage.messages.rig import RigError, load_rig
             try:
                 self.truth_rig = load_rig(self.params["truth"])
             except RigError as exc:
@@ -117,7 +117,7 @@ class SimBackend(CameraBackend):
                          distortion=tuple(p["distortion"]), supersample=p["supersample"])
 
     def begin_session(self, start) -> None:
-        from messages.layouts import Layout
+        from lightstage.messages.layouts import Layout
         from .sim.rig import SensorParams, SimRig, SimTruth
         p = self.params
         cam = self.believed_camera()

@@ -4,7 +4,7 @@ import time
 
 import numpy as np
 
-from nodes.runtime import NodeLogic, main
+from lightstage.nodes.runtime import NodeLogic, main
 from .spec import SPEC
 
 

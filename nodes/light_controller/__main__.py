@@ -11,12 +11,12 @@ from __future__ import annotations
 import secrets
 import time
 
-from messages.layouts import LayoutError, layout_from_spec
-from messages.patterns import ALL_SETS, PatternError, compile_program, pattern_set
-from messages.rig import RigError, load_rig
-from messages.types import FrameNotice, LightState, SessionEnd, SessionStart
-from nodes.runtime import CommandError, NodeLogic, main
-from nodes.runtime.machine import Driver
+from lightstage.messages.layouts import LayoutError, layout_from_spec
+from lightstage.messages.patterns import ALL_SETS, PatternError, compile_program, pattern_set
+from lightstage.messages.rig import RigError, load_rig
+from lightstage.messages.types import FrameNotice, LightState, SessionEnd, SessionStart
+from lightstage.nodes.runtime import CommandError, NodeLogic, main
+from lightstage.nodes.runtime.machine import Driver
 from . import sequencer as sq
 from .backends import DmxLights, LightDeviceError, SerialLights, SimLights
 from .spec import SPEC

@@ -26,8 +26,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from messages.names import session_id_problem
-from nodes.runtime.machine import Log, Tick
+from lightstage.messages.names import session_id_problem
+from lightstage.nodes.runtime.machine import Log, Tick
 
 MAX_RESULTS = 32
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import time
 
-from messages.recording import RecordingError, open_recording
-from messages.wire import DecodeError, decode_header
-from nodes.runtime import NodeLogic, main
+from lightstage.messages.recording import RecordingError, open_recording
+from lightstage.messages.wire import DecodeError, decode_header
+from lightstage.nodes.runtime import NodeLogic, main
 from .ledger import SessionLedger
 from .spec import SPEC, end_topic
 

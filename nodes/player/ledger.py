@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from messages.types import SessionEnd
+from lightstage.messages.types import SessionEnd
 
 CUT_SHORT = "the recording ends before this session did (its recorder stopped or was killed): replayed what it holds"
 LOST = "frames of this session were lost to damage in the recording: replayed what it holds"

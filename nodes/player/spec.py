@@ -1,6 +1,6 @@
 from fnmatch import fnmatchcase
 
-from nodes.runtime.spec import NodeSpec, Param, Pub
+from lightstage.nodes.runtime.spec import NodeSpec, Param, Pub
 
 
 def _selected(topic: str, params: dict) -> bool:
@@ -22,7 +22,7 @@ def end_topic(channels: dict[str, str], params: dict) -> str | None:
 
 def recorded_publications(params: dict) -> dict:
     """The topics the player will publish, read from the recording (port = published topic)."""
-    from messages.recording import RecordingError, open_recording
+    from lightstage.messages.recording import RecordingError, open_recording
     if not params.get("file"):
         raise ValueError("the player needs a recording: set its 'file' parameter")
     try:

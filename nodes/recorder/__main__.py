@@ -8,9 +8,9 @@ import threading
 import time
 from pathlib import Path
 
-from messages.names import UnsafeName, inside, path_component
-from messages.wire import DecodeError, decode
-from nodes.runtime import CommandError, NodeLogic, main
+from lightstage.messages.names import UnsafeName, inside, path_component
+from lightstage.messages.wire import DecodeError, decode
+from lightstage.nodes.runtime import CommandError, NodeLogic, main
 from .writer import RecordingWriter
 from .spec import SPEC
 

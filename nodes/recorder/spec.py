@@ -1,4 +1,4 @@
-from nodes.runtime.spec import NodeSpec, Param, Sub
+from lightstage.nodes.runtime.spec import NodeSpec, Param, Sub
 
 SPEC = NodeSpec(
     type="recorder",

@@ -38,7 +38,7 @@ import struct
 import time
 from pathlib import Path
 
-from messages.recording import ENCODING, PADDING_OPCODE, PROFILE, SCHEMA_KEY, VERSION_KEY, crc32, frame_parts
+from lightstage.messages.recording import ENCODING, PADDING_OPCODE, PROFILE, SCHEMA_KEY, VERSION_KEY, crc32, frame_parts
 
 MAGIC = b"\x89MCAP0\r\n"
 ALIGN = 4096  # O_DIRECT alignment of file offsets, lengths and memory (the largest common block size)

@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from messages.rig import RigError, load_rig
-from messages.types import Maps, SeparatedFrame, SessionEnd, SessionStart
-from nodes.runtime import NodeLogic, main
-from nodes.runtime.machine import Driver, Tick
+from lightstage.messages.rig import RigError, load_rig
+from lightstage.messages.types import Maps, SeparatedFrame, SessionEnd, SessionStart
+from lightstage.nodes.runtime import NodeLogic, main
+from lightstage.nodes.runtime.machine import Driver, Tick
 from . import collect as co
 from .pipeline import SessionInfo, process, program_and_lut
 from .spec import SPEC

@@ -29,11 +29,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from messages.layouts import Layout, LayoutError
-from messages.patterns import PatternError, moments_of
-from messages.types import SeparatedFrame, SessionEnd, SessionStart, delivered_frames
-from nodes.runtime.machine import Log, Tick
-from nodes.runtime.sessions import EarlyMessages
+from lightstage.messages.layouts import Layout, LayoutError
+from lightstage.messages.patterns import PatternError, moments_of
+from lightstage.messages.types import SeparatedFrame, SessionEnd, SessionStart, delivered_frames
+from lightstage.nodes.runtime.machine import Log, Tick
+from lightstage.nodes.runtime.sessions import EarlyMessages
 
 MAX_SESSIONS = 4  # sessions whose start (layout, patterns) is kept
 MAX_DONE = 64

@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from messages.geometry import view_vectors
-from messages.patterns import PatternProgram
+from lightstage.messages.geometry import view_vectors
+from lightstage.messages.patterns import PatternProgram
 from . import moments as mo
 from .lut import RoughnessLUT
 

@@ -73,8 +73,8 @@ from pathlib import Path
 
 import numpy as np
 
-from messages.brdf import DEFAULT_IOR, fresnel_dielectric, fresnel_factor, specular_cos, torrance_sparrow_cos
-from messages.patterns import MOMENT_FUNCTIONS, PatternProgram
+from lightstage.messages.brdf import DEFAULT_IOR, fresnel_dielectric, fresnel_factor, specular_cos, torrance_sparrow_cos
+from lightstage.messages.patterns import MOMENT_FUNCTIONS, PatternProgram
 from .moments import (ShapedSigma, decode_moments, dot, lobe_covariance, lobe_shape, mean_direction, normalize,
                       normalised, second_moment_tensor)
 
@@ -682,7 +682,7 @@ def _build_aniso(lut: RoughnessLUT, program, layout, *, ior: float, rotations: i
 def _code_hash() -> str:
     """Of the code the tables come from (this module, the BRDF, the moments): a changed builder never
     reads a table the old one cached."""
-    from messages import brdf
+    from lightstage.messages import brdf
     from . import moments
     h = hashlib.sha256()
     for mod in (__file__, brdf.__file__, moments.__file__):

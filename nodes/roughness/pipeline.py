@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from messages.layouts import Layout
-from messages.names import check_session_id, inside, path_component
-from messages.types import worse_linearity
-from messages.patterns import compile_program, program_from_emission, program_from_levels
+from lightstage.messages.layouts import Layout
+from lightstage.messages.names import check_session_id, inside, path_component
+from lightstage.messages.types import worse_linearity
+from lightstage.messages.patterns import compile_program, program_from_emission, program_from_levels
 from .estimate import Capture, MapsResult, estimate_maps
 from .lut import LUT_VERSION, get_lut
 from .mapfiles import write_maps

@@ -1,4 +1,4 @@
-from nodes.runtime.spec import UNKNOWN_FRAME_BYTES, NodeSpec, Param, Pub, Sub
+from lightstage.nodes.runtime.spec import UNKNOWN_FRAME_BYTES, NodeSpec, Param, Pub, Sub
 
 SPEC = NodeSpec(
     type="roughness",

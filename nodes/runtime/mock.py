@@ -10,7 +10,7 @@ import heapq
 import itertools
 from typing import Callable
 
-from messages.wire import Message, Meta, decode, encode, new_pub_id
+from lightstage.messages.wire import Message, Meta, decode, encode, new_pub_id
 from .node import Context, Logger, Timer
 from .spec import NodeSpec, resolve_topic
 

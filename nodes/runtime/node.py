@@ -32,10 +32,10 @@ from typing import Any, Callable
 
 import zmq
 
-from messages.control import (TO_NODE, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand, NodeHello,
+from lightstage.messages.control import (TO_NODE, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand, NodeHello,
                               NodeReady, NodeShutdown, PeerRestarted, Reconnect, decode_control, encode_control, plain)
-from messages.types import Log, Stats
-from messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
+from lightstage.messages.types import Log, Stats
+from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
 from .spec import NodeSpec, ParamError, resolve_topic
 from .transport import BindError, Counters, PublishAborted, Publisher, SeqTracker, Subscription
 from .wiring import PubWiring, Wiring

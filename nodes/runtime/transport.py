@@ -34,7 +34,7 @@ from typing import Callable
 
 import zmq
 
-from messages.wire import DecodeError, EncodeError, Message, Meta, decode, decode_raw, encode, frames_nbytes
+from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, decode, decode_raw, encode, frames_nbytes
 from .gate import DOMAIN, Gate
 from .wiring import SubWiring, join_topic, parse_join
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from messages.types import Frame, SessionEnd, SessionStart
-from nodes.runtime import NodeLogic, main
-from nodes.runtime.machine import Driver
+from lightstage.messages.types import Frame, SessionEnd, SessionStart
+from lightstage.nodes.runtime import NodeLogic, main
+from lightstage.nodes.runtime.machine import Driver
 from .pairing import FrameArrived, Pairing, PairingConfig, PublishSeparated, SessionEnded, SessionStarted
 from .spec import SPEC
 

@@ -31,9 +31,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart, camera_calibration, delivered_frames
-from nodes.runtime.machine import Log, Tick
-from nodes.runtime.sessions import EarlyMessages
+from lightstage.messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart, camera_calibration, delivered_frames
+from lightstage.nodes.runtime.machine import Log, Tick
+from lightstage.nodes.runtime.sessions import EarlyMessages
 from .hdr import MergeError
 from .separate import PairError, separate_sets
 
@@ -249,7 +249,7 @@ class Pairing:
 def separable(start: SessionStart) -> bool:
     """Both polarization states, and gradient patterns the roughness node decodes (a calibration sequence of
     one light at a time is solved from the raw photographs by ``lightstage calibrate``)."""
-    from messages.patterns import moments_of
+    from lightstage.messages.patterns import moments_of
     if set(start.polarizations) != {"cross", "parallel"}:
         return False
     try:

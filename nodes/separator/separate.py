@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from messages.types import worse_linearity
+from lightstage.messages.types import worse_linearity
 
 
 class PairError(ValueError):

@@ -2,8 +2,8 @@ import time
 
 import numpy as np
 
-from messages.types import Frame
-from nodes.runtime import NodeLogic, main
+from lightstage.messages.types import Frame
+from lightstage.nodes.runtime import NodeLogic, main
 from .spec import SPEC
 
 

@@ -1,4 +1,4 @@
-from nodes.runtime.spec import NodeSpec, Param, Pub
+from lightstage.nodes.runtime.spec import NodeSpec, Param, Pub
 
 SPEC = NodeSpec(
     type="synthetic_source",

@@ -28,7 +28,7 @@ nodes:
 
 
 def cli(*args, timeout=120, env=None, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=cwd, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "lightstage.tools.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout, env=env)
 
 
@@ -41,7 +41,7 @@ class Graph:
         self.env = dict(os.environ, LIGHTSTAGE_RUN_DIR=str(self.run_dir))
         self.log_path = log or self.run_dir / "launch.log"
         self._log = open(self.log_path, "w")
-        self.proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "launch", str(launch_file), *overrides],
+        self.proc = subprocess.Popen([sys.executable, "-m", "lightstage.tools.cli", "launch", str(launch_file), *overrides],
                                      cwd=ROOT, env=self.env, stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True)
 
@@ -51,7 +51,7 @@ class Graph:
         return self.log_path.read_text()
 
     def client(self, timeout_s=60.0):
-        from tools.client import GraphClient, GraphError
+        from lightstage.tools.client import GraphClient, GraphError
         old = os.environ.get("LIGHTSTAGE_RUN_DIR")
         os.environ["LIGHTSTAGE_RUN_DIR"] = str(self.run_dir)
         try:
@@ -97,7 +97,7 @@ def record_session(folder: Path) -> dict:
 
     Returns {"file", "session", "live": maps folder}.
     """
-    from tools.verbs.capture import capture
+    from lightstage.tools.verbs.capture import capture
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "record.yaml"
     path.write_text(RECORD.format(launch=ROOT / "launch", out=folder / "live", rec=folder / "rec"))

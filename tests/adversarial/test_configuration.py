@@ -17,7 +17,7 @@ from tests.offline.test_offline import sim_folder
 
 
 def cli(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "lightstage.tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout)
 
 

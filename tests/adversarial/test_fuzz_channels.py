@@ -14,10 +14,10 @@ import msgpack
 import numpy as np
 import zmq
 
-from messages.control import (BindFailed, CommandReply, NodeBye, NodeHello, NodeReady, Query, encode_control)
+from lightstage.messages.control import (BindFailed, CommandReply, NodeBye, NodeHello, NodeReady, Query, encode_control)
 from tests.adversarial.registry import case
 from tests.conftest import ROOT
-from tools.verbs.capture import capture
+from lightstage.tools.verbs.capture import capture
 
 N = 10_000
 NODES = ["lights", "cam0", "separator", "roughness", "nobody", ""]

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import zmq
 
-from messages.control import NodeHello, encode_control
+from lightstage.messages.control import NodeHello, encode_control
 from tests.adversarial.helpers import Forger, cli, header_frames, node, rss_mb, wait_for, zmtp_send_subscription
 from tests.adversarial.registry import case
 from tests.conftest import ROOT
-from tools.verbs.capture import capture
+from lightstage.tools.verbs.capture import capture
 
 SIM = ROOT / "launch" / "sim_capture.yaml"
 

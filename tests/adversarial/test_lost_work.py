@@ -11,7 +11,7 @@ import pytest
 from tests.adversarial.helpers import node, wait_for
 from tests.adversarial.registry import case
 from tests.conftest import ROOT
-from tools.verbs.capture import capture
+from lightstage.tools.verbs.capture import capture
 
 SIM = ROOT / "launch" / "sim_capture.yaml"
 

@@ -10,11 +10,11 @@ import time
 
 import pytest
 
-from messages.recording import open_recording
+from lightstage.messages.recording import open_recording
 from tests.adversarial.helpers import wait_for
 from tests.adversarial.registry import case
 from tests.conftest import ROOT
-from tools.verbs.capture import capture
+from lightstage.tools.verbs.capture import capture
 
 SIM = ROOT / "launch" / "sim_capture.yaml"
 
@@ -38,7 +38,7 @@ def tmpfs(tmp_path):
 
 
 def bag_record(*args):
-    return subprocess.Popen([sys.executable, "-m", "tools.cli", "bag", "record", *args], cwd=ROOT,
+    return subprocess.Popen([sys.executable, "-m", "lightstage.tools.cli", "bag", "record", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
 
 
@@ -79,7 +79,7 @@ def test_disk_full_mid_recording(launch, tmp_path, tmpfs):
     client = la.wait_ready(60)
     fs = tmpfs("1m")
     p = bag_record("-a", "-o", str(fs), "--name", "full")
-    from tools.launch.registry import running_graphs
+    from lightstage.tools.launch.registry import running_graphs
     wait_for(lambda: any(g.get("attached_to") == client.info["graph_id"] and g.get("ready") for g in running_graphs()),
              timeout_s=30)
     claims = []
@@ -93,7 +93,7 @@ def test_disk_full_mid_recording(launch, tmp_path, tmpfs):
     m = re.search(r"(\d+) messages in 1 file\(s\); (\d+) received messages are not in them", out)
     assert m, out[-3000:]
     in_file = int(m.group(1))
-    from messages.recording import recover
+    from lightstage.messages.recording import recover
     counts = recover(fs / "full.mcap", tmp_path / "read.mcap")  # the file was cut short: read what it holds
     assert counts["messages"] == in_file, (counts, in_file)
     assert sum(1 for _ in open_recording(tmp_path / "read.mcap").messages()) == in_file

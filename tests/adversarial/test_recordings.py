@@ -12,9 +12,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from messages.recording import open_recording, recover
-from nodes.recorder.writer import RecordingWriter
-from nodes.roughness.mapfiles import read_maps
+from lightstage.messages.recording import open_recording, recover
+from lightstage.nodes.recorder.writer import RecordingWriter
+from lightstage.nodes.roughness.mapfiles import read_maps
 from tests.adversarial.helpers import Graph, chunk_with, cli, copy, record_session, records
 from tests.adversarial.registry import case
 from tests.conftest import ROOT

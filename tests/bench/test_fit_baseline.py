@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from messages.layouts import even_layout
-from nodes.camera.sim import SimCamera, make_scene
-from nodes.camera.sim.render import render_emissions
-from tools.bench.fit_baseline import angle, fit_pixels
+from lightstage.messages.layouts import even_layout
+from lightstage.nodes.camera.sim import SimCamera, make_scene
+from lightstage.nodes.camera.sim.render import render_emissions
+from lightstage.tools.bench.fit_baseline import angle, fit_pixels
 
 
 def test_fit_recovers_normals_and_roughness_of_resolved_lobes():

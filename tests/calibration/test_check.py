@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from tools.calibration.check import seen_from_centre
+from lightstage.tools.calibration.check import seen_from_centre
 
 
 def test_from_the_centre_a_direction_is_itself():

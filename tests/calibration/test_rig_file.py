@@ -4,11 +4,11 @@ import cv2
 import numpy as np
 import pytest
 
-from messages.geometry import (from_opencv_intrinsics, intrinsics_matrix, look_at_pose, pixel_rays, project_points,
+from lightstage.messages.geometry import (from_opencv_intrinsics, intrinsics_matrix, look_at_pose, pixel_rays, project_points,
                                to_opencv_intrinsics, undistort_normalised, distort_normalised)
-from messages.layouts import even_layout
-from messages.patterns import compile_program, pattern_set, program_from_emission
-from messages.rig import RigCamera, RigError, from_layout, load_rig, parse_rig
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import compile_program, pattern_set, program_from_emission
+from lightstage.messages.rig import RigCamera, RigError, from_layout, load_rig, parse_rig
 
 DIST = (-0.21, 0.07, 0.0012, -0.0008, -0.01)
 

@@ -11,19 +11,19 @@ the white ball; clipped, the lights come out 0.26 deg off instead of 0.07).
 import numpy as np
 import pytest
 
-from messages.geometry import look_at_pose
-from messages.layouts import even_layout
-from messages.rig import RigCamera, from_layout
-from messages.targets import Board, Fixture
-from nodes.camera.sim.perturb import perturbed_rig
-from nodes.camera.sim.rig import SensorParams, SimRig, SimTruth
-from nodes.camera.sim.scenes import SimCamera
-from tools.calibration.cameras import detect, solve_rig
-from tools.calibration.fixture import CameraGeometry, locate
-from tools.calibration.gains import solve_gains
-from tools.calibration.leaks import leaks_of
-from tools.calibration.lights import solve_lights
-from tools.calibration.recipes import camera_views
+from lightstage.messages.geometry import look_at_pose
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.rig import RigCamera, from_layout
+from lightstage.messages.targets import Board, Fixture
+from lightstage.nodes.camera.sim.perturb import perturbed_rig
+from lightstage.nodes.camera.sim.rig import SensorParams, SimRig, SimTruth
+from lightstage.nodes.camera.sim.scenes import SimCamera
+from lightstage.tools.calibration.cameras import detect, solve_rig
+from lightstage.tools.calibration.fixture import CameraGeometry, locate
+from lightstage.tools.calibration.gains import solve_gains
+from lightstage.tools.calibration.leaks import leaks_of
+from lightstage.tools.calibration.lights import solve_lights
+from lightstage.tools.calibration.recipes import camera_views
 
 W, H = 640, 480
 EXPOSURE = 0.05

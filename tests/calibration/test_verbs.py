@@ -8,13 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from messages.rig import load_rig
-from nodes.camera.sim.perturb import perturbed_rig
+from lightstage.messages.rig import load_rig
+from lightstage.nodes.camera.sim.perturb import perturbed_rig
 from tests.conftest import ROOT
 
 
 def cli(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", *map(str, args)], cwd=ROOT, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", *map(str, args)], cwd=ROOT, capture_output=True,
                           text=True, timeout=600)
     if check and proc.returncode != 0:
         raise AssertionError(f"lightstage {' '.join(map(str, args))} -> {proc.returncode}\n{proc.stderr}")

@@ -2,12 +2,12 @@
 
 import time
 
-from messages.layouts import even_layout
-from messages.patterns import compile_program, pattern_set
-from messages.types import FrameNotice, LightState, SessionStart
-from nodes.camera.__main__ import CameraNode
-from nodes.camera.spec import SPEC
-from nodes.runtime import MockContext
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import compile_program, pattern_set
+from lightstage.messages.types import FrameNotice, LightState, SessionStart
+from lightstage.nodes.camera.__main__ import CameraNode
+from lightstage.nodes.camera.spec import SPEC
+from lightstage.nodes.runtime import MockContext
 
 LAYOUT = even_layout()
 PATTERNS = pattern_set("isotropic")

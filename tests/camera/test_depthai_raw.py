@@ -6,8 +6,8 @@ import time
 import numpy as np
 import pytest
 
-from nodes.camera.backends import CaptureFailed, DepthAIBackend, depthai_shot
-from nodes.camera.spec import SPEC
+from lightstage.nodes.camera.backends import CaptureFailed, DepthAIBackend, depthai_shot
+from lightstage.nodes.camera.spec import SPEC
 from tests.camera.test_raw import pack_raw10, pack_raw12
 
 dai = pytest.importorskip("depthai")

@@ -5,17 +5,17 @@ import time
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.patterns import pattern_set
-from messages.types import Frame, LightState, SessionStart
-from nodes.camera.__main__ import CameraNode
-from nodes.camera.exposure import next_exposure
-from nodes.camera.sim.scenes import SimCamera, make_scene
-from nodes.camera.spec import SPEC as CAMERA
-from nodes.roughness.pipeline import SessionInfo, process
-from nodes.runtime import MockContext
-from nodes.separator.hdr import merge_brackets
-from nodes.separator.separate import separate_sets
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import pattern_set
+from lightstage.messages.types import Frame, LightState, SessionStart
+from lightstage.nodes.camera.__main__ import CameraNode
+from lightstage.nodes.camera.exposure import next_exposure
+from lightstage.nodes.camera.sim.scenes import SimCamera, make_scene
+from lightstage.nodes.camera.spec import SPEC as CAMERA
+from lightstage.nodes.roughness.pipeline import SessionInfo, process
+from lightstage.nodes.runtime import MockContext
+from lightstage.nodes.separator.hdr import merge_brackets
+from lightstage.nodes.separator.separate import separate_sets
 
 LAYOUT = even_layout()
 PATTERNS = pattern_set("isotropic")
@@ -83,7 +83,7 @@ def camera(ctx_params, scene):
                          cameras=["cam0"], layout=LAYOUT.to_dict(), layout_hash=LAYOUT.hash, bit_depth=16,
                          settle_s=0.0, scene=scene, session="hdr")
     node.on_message("session", start, None)
-    from messages.patterns import compile_program
+    from lightstage.messages.patterns import compile_program
     prog = compile_program(LAYOUT, PATTERNS, 16)
     steps = [(pol, pat) for pol in ("cross", "parallel") for pat in PATTERNS]
     for step, (pol, pat) in enumerate(steps):
@@ -145,10 +145,10 @@ nodes:
 
 
 def test_an_hdr_session_records_every_bracket_and_replays_to_the_same_maps(launch, tmp_path):
-    from nodes.roughness.mapfiles import read_maps
-    from messages.recording import open_recording
+    from lightstage.nodes.roughness.mapfiles import read_maps
+    from lightstage.messages.recording import open_recording
     from tests.conftest import ROOT
-    from tools.verbs.capture import capture
+    from lightstage.tools.verbs.capture import capture
     text = HDR_GRAPH.format(launch=ROOT / "launch", out=tmp_path / "live", rec=tmp_path / "rec")
     la = launch(text, "cam0.auto_exposure:=true", "cam0.bit_depth:=12", "cam0.black_level:=16.0",
                 "cam0.exposure_s:=0.004", "cam0.max_brackets:=6")

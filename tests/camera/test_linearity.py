@@ -5,16 +5,16 @@ import json
 import cv2
 import numpy as np
 
-from messages.layouts import even_layout
-from messages.patterns import pattern_set
-from nodes.camera.linearity import assess
-from nodes.camera.response import ResponseCurve
-from nodes.camera.sim.rig import SensorParams, SimRig
-from nodes.camera.sim.scenes import SimCamera, make_scene
-from nodes.roughness.mapfiles import read_maps
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import pattern_set
+from lightstage.nodes.camera.linearity import assess
+from lightstage.nodes.camera.response import ResponseCurve
+from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
+from lightstage.nodes.camera.sim.scenes import SimCamera, make_scene
+from lightstage.nodes.roughness.mapfiles import read_maps
 from tests.camera.test_response import inverse, srgb
 from tests.conftest import ROOT
-from tools.verbs.capture import capture
+from lightstage.tools.verbs.capture import capture
 
 SIZE = 96
 PATTERNS = pattern_set("isotropic")

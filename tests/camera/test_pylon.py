@@ -11,15 +11,15 @@ import cv2
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.patterns import pattern_set
-from messages.types import Frame
-from nodes.camera.sim.rig import SensorParams, SimRig
-from nodes.camera.sim.scenes import SimCamera
-from nodes.roughness.mapfiles import read_maps
-from nodes.roughness.pipeline import SessionInfo, process
-from nodes.separator.separate import separate
-from tools.verbs.capture import capture
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import pattern_set
+from lightstage.messages.types import Frame
+from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
+from lightstage.nodes.camera.sim.scenes import SimCamera
+from lightstage.nodes.roughness.mapfiles import read_maps
+from lightstage.nodes.roughness.pipeline import SessionInfo, process
+from lightstage.nodes.separator.separate import separate
+from lightstage.tools.verbs.capture import capture
 
 pytest.importorskip("pypylon")
 SIZE = 64

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from nodes.camera.raw import RawError, bayer_bin, unpack_raw10, unpack_raw12
+from lightstage.nodes.camera.raw import RawError, bayer_bin, unpack_raw10, unpack_raw12
 
 
 def pack_raw10(px: np.ndarray, stride: int | None = None) -> bytes:

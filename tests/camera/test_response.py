@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import yaml
 
-from messages.layouts import even_layout
-from messages.patterns import pattern_set
-from messages.types import Frame
-from nodes.camera.response import ResponseCurve, ResponseError, calibrate
-from nodes.camera.sim.render import expose
-from nodes.camera.sim.rig import SensorParams, SimRig
-from nodes.camera.sim.scenes import SimCamera
-from nodes.roughness.pipeline import SessionInfo, process
-from nodes.separator.separate import separate
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import pattern_set
+from lightstage.messages.types import Frame
+from lightstage.nodes.camera.response import ResponseCurve, ResponseError, calibrate
+from lightstage.nodes.camera.sim.render import expose
+from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
+from lightstage.nodes.camera.sim.scenes import SimCamera
+from lightstage.nodes.roughness.pipeline import SessionInfo, process
+from lightstage.nodes.separator.separate import separate
 from tests.conftest import ROOT
 
 S = SensorParams()
@@ -137,12 +137,12 @@ def test_calibrate_response_cli(chart_radiance, tmp_path):
         frames.append({"file": f"t{i:02d}.png", "exposure_s": float(t)})
     (folder / "sweep.yaml").write_text(yaml.safe_dump({"format": "lightstage-sweep/1", "camera": "cam0",
                                                        "frames": frames}))
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", "calibrate", "response", str(folder)], cwd=ROOT,
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "calibrate", "response", str(folder)], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     curve = ResponseCurve.load(out["response_curve"])
     assert curve.channels == 3 and out["residual"] < 0.01 and curve.usable[1] - curve.usable[0] >= 150
-    bad = subprocess.run([sys.executable, "-m", "tools.cli", "calibrate", "response", str(tmp_path)], cwd=ROOT,
+    bad = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "calibrate", "response", str(tmp_path)], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "sweep.yaml: cannot read" in bad.stderr

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from messages.geometry import look_at_pose, pixel_rays
-from messages.layouts import even_layout, fibonacci_layout
-from messages.patterns import SETS, compile_program
-from nodes.camera.sim import SimCamera, combine_polarization, expose, make_scene, render_olat, render_patterns
-from nodes.camera.sim.render import render_emissions
+from lightstage.messages.geometry import look_at_pose, pixel_rays
+from lightstage.messages.layouts import even_layout, fibonacci_layout
+from lightstage.messages.patterns import SETS, compile_program
+from lightstage.nodes.camera.sim import SimCamera, combine_polarization, expose, make_scene, render_olat, render_patterns
+from lightstage.nodes.camera.sim.render import render_emissions
 
 LAYOUT = even_layout()
 SMALL = SimCamera(96, 96)

@@ -5,16 +5,16 @@ import time
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.patterns import pattern_set
-from messages.types import Frame
-from nodes.camera.sim.rig import SensorParams, SimRig
-from nodes.camera.sim.scenes import SimCamera
-from nodes.roughness.mapfiles import read_maps
-from nodes.roughness.pipeline import SessionInfo, process
-from nodes.separator.separate import Separated, separate
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import pattern_set
+from lightstage.messages.types import Frame
+from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
+from lightstage.nodes.camera.sim.scenes import SimCamera
+from lightstage.nodes.roughness.mapfiles import read_maps
+from lightstage.nodes.roughness.pipeline import SessionInfo, process
+from lightstage.nodes.separator.separate import Separated, separate
 from tests.conftest import ROOT
-from tools.verbs.capture import capture
+from lightstage.tools.verbs.capture import capture
 
 LAUNCH = ROOT / "launch"
 
@@ -94,7 +94,7 @@ def test_backend_swap_to_opencv_on_a_video_file(launch, tmp_path):
     maps, side = read_maps(out / res["session"] / "cam0")
     assert side["complete"] and side["units"] == "radiance"
     # 8-bit frames of a sphere: the normals still come out right where the maps are valid
-    from nodes.camera.sim.scenes import make_scene
+    from lightstage.nodes.camera.sim.scenes import make_scene
     truth = make_scene("sphere", cam, m=0.25)
     ok = maps["valid"].astype(bool) & truth.mask
     assert ok.sum() > 0.3 * truth.mask.sum()
@@ -106,8 +106,8 @@ def test_backend_swap_to_opencv_on_a_video_file(launch, tmp_path):
 
 
 def test_depthai_without_a_device_fails_fast_and_clearly(launch, tmp_path):
-    from nodes.camera.backends import CameraUnavailable, DepthAIBackend
-    from nodes.camera.spec import SPEC
+    from lightstage.nodes.camera.backends import CameraUnavailable, DepthAIBackend
+    from lightstage.nodes.camera.spec import SPEC
     t0 = time.monotonic()
     with pytest.raises(CameraUnavailable, match="no Luxonis OAK device found"):
         DepthAIBackend(SPEC.resolve_params({"backend": "depthai"})).open()
@@ -134,9 +134,9 @@ def test_opencv_live_source_skips_frames_exposed_before_the_latch():
     """The grab thread's frames carry host times; capture takes the first exposed after the latch."""
     import threading
     from collections import deque
-    from nodes.camera.backends import OpenCVBackend
-    from nodes.camera.spec import SPEC
-    from messages.types import LightState
+    from lightstage.nodes.camera.backends import OpenCVBackend
+    from lightstage.nodes.camera.spec import SPEC
+    from lightstage.messages.types import LightState
     cam = OpenCVBackend(SPEC.resolve_params({"backend": "opencv", "frame_latency_s": 0.03}))
     cam.kind, cam.live = "index", True
     cam.frames, cam.cond = deque(maxlen=8), threading.Condition()
@@ -152,8 +152,8 @@ def test_opencv_live_source_skips_frames_exposed_before_the_latch():
 
 def test_opencv_image_sequence_in_order(tmp_path):
     import cv2
-    from nodes.camera.backends import CaptureFailed, OpenCVBackend
-    from nodes.camera.spec import SPEC
+    from lightstage.nodes.camera.backends import CaptureFailed, OpenCVBackend
+    from lightstage.nodes.camera.spec import SPEC
     for i in range(3):
         cv2.imwrite(str(tmp_path / f"f{i:02d}.png"), np.full((4, 5), 1000 * (i + 1), np.uint16))
     cam = OpenCVBackend(SPEC.resolve_params({"backend": "opencv", "source": str(tmp_path / "f*.png")}))

@@ -4,7 +4,7 @@ import textwrap
 
 import pytest
 
-from tools.launch import LaunchError, build, load
+from lightstage.tools.launch import LaunchError, build, load
 
 
 def write(tmp_path, name, text):
@@ -234,14 +234,14 @@ def test_delivery_mode_and_glob_subscription(tmp_path):
 
 
 def attached():
-    from tools.launch import AttachedGraph
+    from lightstage.tools.launch import AttachedGraph
     eps = {"reliable": "ipc:///nowhere/src.r", "lossy": "ipc:///nowhere/src.l"}
     return AttachedGraph("live1", "", {"frames": {"schema": "Frame", "publishers": {"src": eps}},
                                        "src/log": {"schema": "Log", "publishers": {"src": eps}}})
 
 
 def test_a_graph_attached_to_a_running_one_subscribes_to_its_topics_midstream(tmp_path, run_dir):
-    from tools.launch import assign_endpoints
+    from lightstage.tools.launch import assign_endpoints
     path = write(tmp_path, "g.yaml", """\
         nodes:
           - name: sink

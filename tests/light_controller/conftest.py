@@ -42,7 +42,7 @@ class FakeDevice:
 def fake_device(tmp_path):
     devices = []
 
-    def start(module="tools.fake_devices.led_driver", *args):
+    def start(module="lightstage.tools.fake_devices.led_driver", *args):
         d = FakeDevice(module, list(args), tmp_path / f"device{len(devices)}.json")
         devices.append(d)
         return d

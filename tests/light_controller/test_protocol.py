@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from nodes.light_controller import dmx, protocol as P
+from lightstage.nodes.light_controller import dmx, protocol as P
 
 
 def test_crc_check_value():

@@ -2,10 +2,10 @@
 
 import time
 
-from messages.types import FrameNotice
-from nodes.light_controller.__main__ import LightController
-from nodes.light_controller.spec import SPEC
-from nodes.runtime import MockContext
+from lightstage.messages.types import FrameNotice
+from lightstage.nodes.light_controller.__main__ import LightController
+from lightstage.nodes.light_controller.spec import SPEC
+from lightstage.nodes.runtime import MockContext
 
 
 def controller(**params):

@@ -10,8 +10,8 @@ from __future__ import annotations
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from nodes.light_controller import sequencer as sq
-from nodes.runtime.machine import Log, Tick
+from lightstage.nodes.light_controller import sequencer as sq
+from lightstage.nodes.runtime.machine import Log, Tick
 
 STEPS = (("cross", "full"), ("parallel", "full"))  # two steps: one to advance from, one to finish on
 CAMS = ("cam0", "cam1")

@@ -5,10 +5,10 @@ import time
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.patterns import SETS, compile_program, pattern_set
-from nodes.light_controller import dmx
-from tools.verbs.capture import capture
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import SETS, compile_program, pattern_set
+from lightstage.nodes.light_controller import dmx
+from lightstage.tools.verbs.capture import capture
 
 GRAPH = """\
 nodes:
@@ -72,7 +72,7 @@ def test_full_session(launch, tmp_path, fake_device):
 
 
 def test_lost_ack_is_resent_and_applied_once(launch, tmp_path, fake_device):
-    dev = fake_device("tools.fake_devices.led_driver", "--drop-ack", "3")
+    dev = fake_device("lightstage.tools.fake_devices.led_driver", "--drop-ack", "3")
     la, client = run_graph(launch, tmp_path, port=dev.path)
     out = capture(client, timeout_s=120)
     assert out["status"] == "complete"
@@ -83,7 +83,7 @@ def test_lost_ack_is_resent_and_applied_once(launch, tmp_path, fake_device):
 
 
 def test_corrupted_reply_and_garbage(launch, tmp_path, fake_device):
-    dev = fake_device("tools.fake_devices.led_driver", "--corrupt-reply", "6", "--garbage-every", "4")
+    dev = fake_device("lightstage.tools.fake_devices.led_driver", "--corrupt-reply", "6", "--garbage-every", "4")
     la, client = run_graph(launch, tmp_path, port=dev.path)
     out = capture(client, timeout_s=120)
     assert out["status"] == "complete"
@@ -94,7 +94,7 @@ def test_corrupted_reply_and_garbage(launch, tmp_path, fake_device):
 
 
 def test_device_vanishing_aborts_the_session_cleanly(launch, tmp_path, fake_device):
-    dev = fake_device("tools.fake_devices.led_driver", "--vanish-after", "5")
+    dev = fake_device("lightstage.tools.fake_devices.led_driver", "--vanish-after", "5")
     la, client = run_graph(launch, tmp_path, port=dev.path)
     t0 = time.monotonic()
     out = capture(client, timeout_s=120)
@@ -106,7 +106,7 @@ def test_device_vanishing_aborts_the_session_cleanly(launch, tmp_path, fake_devi
     # the node keeps running, says what is wrong, and refuses a new session clearly
     st = status(client)
     assert st["busy"] is False and st["device_ok"] is False
-    from tools.client import GraphError
+    from lightstage.tools.client import GraphError
     with pytest.raises(GraphError, match="cannot open LED driver|not available"):
         client.command("lights", "capture", {})
     # nothing captured was dropped silently: every frame the camera took reached the separator,
@@ -124,8 +124,8 @@ def test_device_vanishing_aborts_the_session_cleanly(launch, tmp_path, fake_devi
 
 
 def test_dmx_output_byte_for_byte(launch, tmp_path, fake_device):
-    u0 = fake_device("tools.fake_devices.enttec")
-    u1 = fake_device("tools.fake_devices.enttec")
+    u0 = fake_device("lightstage.tools.fake_devices.enttec")
+    u1 = fake_device("lightstage.tools.fake_devices.enttec")
     la, client = run_graph(launch, tmp_path, backend="dmx", dmx_ports=[u0.path, u1.path])
     out = capture(client, timeout_s=120)
     assert out["status"] == "complete"
@@ -146,8 +146,8 @@ def test_dmx_output_byte_for_byte(launch, tmp_path, fake_device):
 
 
 def test_polarizer_rotator_switches_between_states(launch, tmp_path, fake_device):
-    lights = fake_device("tools.fake_devices.led_driver", "--banks", "1")
-    rotator = fake_device("tools.fake_devices.led_driver", "--banks", "1", "--name", "rotator")
+    lights = fake_device("lightstage.tools.fake_devices.led_driver", "--banks", "1")
+    rotator = fake_device("lightstage.tools.fake_devices.led_driver", "--banks", "1", "--name", "rotator")
     text = GRAPH.format(backend="serial", port=lights.path, dmx_ports=[], out=tmp_path / "maps").replace(
         "      retries: 2\n", f"      retries: 2\n      polarization_mode: rotator\n"
                                f"      rotator_port: \"{rotator.path}\"\n")

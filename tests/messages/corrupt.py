@@ -9,8 +9,8 @@ from __future__ import annotations
 import msgpack
 import numpy as np
 
-from messages.types import Frame
-from messages.wire import encode
+from lightstage.messages.types import Frame
+from lightstage.messages.wire import encode
 
 
 def valid_frames(seq: int = 0, shape=(4, 6), dtype="<u2") -> list[bytes]:
@@ -60,7 +60,7 @@ def m_unknown_schema(frames, rng):
 
 
 def m_bad_version(frames, rng):
-    from messages.wire import registered_schemas
+    from lightstage.messages.wire import registered_schemas
     h = _header(frames)
     h["version"] = max(registered_schemas()[h["schema"]]) + int(rng.integers(1, 1000))  # one no decoder knows
     return _with_header(frames, h)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from messages import brdf
+from lightstage.messages import brdf
 
 
 def hemisphere(n=400_000, seed=0):

@@ -2,10 +2,10 @@
 
 import pytest
 
-from messages.control import (TO_LAUNCHER, TO_NODE, CommandReply, NodeCommand, NodeHello, Query, QueryReply,
+from lightstage.messages.control import (TO_LAUNCHER, TO_NODE, CommandReply, NodeCommand, NodeHello, Query, QueryReply,
                               decode_control, encode_control, plain)
-from messages.types import Log
-from messages.wire import DecodeError, decode, encode, registered_schemas
+from lightstage.messages.types import Log
+from lightstage.messages.wire import DecodeError, decode, encode, registered_schemas
 
 
 def test_control_messages_round_trip_and_say_what_they_are():

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from messages.layouts import (Layout, LayoutError, even_layout, fibonacci_layout, latlong_layout, layout_from_spec,
+from lightstage.messages.layouts import (Layout, LayoutError, even_layout, fibonacci_layout, latlong_layout, layout_from_spec,
                               load_layout, solid_angles)
 
 

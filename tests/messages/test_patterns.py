@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.patterns import (CATALOG, MOMENT_FUNCTIONS, PatternError, SETS, compile_program, pattern_set,
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import (CATALOG, MOMENT_FUNCTIONS, PatternError, SETS, compile_program, pattern_set,
                                shown_value)
 
 RNG = np.random.default_rng(0)

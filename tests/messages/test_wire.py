@@ -4,8 +4,8 @@ import pytest
 import zmq
 from hypothesis import given, settings, strategies as st
 
-from messages import types as T
-from messages.wire import DecodeError, EncodeError, decode, encode, registered_schemas
+from lightstage.messages import types as T
+from lightstage.messages.wire import DecodeError, EncodeError, decode, encode, registered_schemas
 from tests.messages.corrupt import MUTATIONS, corrupted, valid_frames
 
 

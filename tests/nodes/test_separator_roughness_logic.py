@@ -3,17 +3,17 @@
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.patterns import pattern_set
-from messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart
-from nodes.roughness.__main__ import RoughnessNode
-from nodes.roughness.spec import SPEC as ROUGH_SPEC
-from nodes.runtime import MockContext
-from nodes.separator.__main__ import SeparatorNode
-from nodes.separator.separate import PairError, separate
-from nodes.separator.spec import SPEC as SEP_SPEC
-from nodes.camera.sim import SimCamera, make_scene, render_patterns
-from messages.patterns import compile_program
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import pattern_set
+from lightstage.messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart
+from lightstage.nodes.roughness.__main__ import RoughnessNode
+from lightstage.nodes.roughness.spec import SPEC as ROUGH_SPEC
+from lightstage.nodes.runtime import MockContext
+from lightstage.nodes.separator.__main__ import SeparatorNode
+from lightstage.nodes.separator.separate import PairError, separate
+from lightstage.nodes.separator.spec import SPEC as SEP_SPEC
+from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+from lightstage.messages.patterns import compile_program
 
 LAYOUT = even_layout()
 CAM = SimCamera(48, 48)

@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart
-from nodes.roughness import collect as co
-from nodes.runtime.machine import Log, Tick
-from nodes.separator import pairing as pa
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.types import Frame, SeparatedFrame, SessionEnd, SessionStart
+from lightstage.nodes.roughness import collect as co
+from lightstage.nodes.runtime.machine import Log, Tick
+from lightstage.nodes.separator import pairing as pa
 
 LAYOUT = even_layout(16)
 IMG = np.full((4, 4), 500, np.uint16)

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import yaml
 
-from messages.layouts import even_layout
-from messages.patterns import pattern_set
-from nodes.camera.sim.rig import SensorParams, SimRig
-from nodes.camera.sim.scenes import SimCamera
-from nodes.roughness.mapfiles import read_maps
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import pattern_set
+from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
+from lightstage.nodes.camera.sim.scenes import SimCamera
+from lightstage.nodes.roughness.mapfiles import read_maps
 from tests.conftest import ROOT
-from tools.capture_folder import ManifestError, load_folder, process_folder, write_folder
+from lightstage.tools.capture_folder import ManifestError, load_folder, process_folder, write_folder
 
 LAYOUT = even_layout()
 SENSOR = SensorParams(noise=False)  # 16-bit, DN per unit radiance 1e5
@@ -40,7 +40,7 @@ def sim_folder(path, scene="chart", size=512, sensor=SENSOR, patterns=pattern_se
 
 
 def cli(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=300)
     if check:
         assert proc.returncode == 0, proc.stderr
@@ -89,8 +89,8 @@ def test_process_and_the_roughness_node_share_one_path(processed):
 
 
 def test_rendering_ground_truth_equals_the_simulators_photograph(tmp_path):
-    from nodes.camera.sim import make_scene, render_olat
-    from tools.rendering import olat_emission, render_scene, scene_from_maps, truth_maps
+    from lightstage.nodes.camera.sim import make_scene, render_olat
+    from lightstage.tools.rendering import olat_emission, render_scene, scene_from_maps, truth_maps
     scene = make_scene("chart", SimCamera(256, 256))
     led = 40
     D, S = render_olat(scene, LAYOUT, led)
@@ -102,8 +102,8 @@ def test_rendering_ground_truth_equals_the_simulators_photograph(tmp_path):
 
 
 def test_render_cli_against_a_photograph(processed):
-    from nodes.camera.sim import render_olat
-    from nodes.roughness.mapfiles import write_exr
+    from lightstage.nodes.camera.sim import render_olat
+    from lightstage.nodes.roughness.mapfiles import write_exr
     scene, maps, side, out, d = processed
     D, S = render_olat(scene, LAYOUT, 115)
     write_exr(d / "photo.exr", D + S[..., None])
@@ -235,7 +235,7 @@ def test_bad_manifest_fields(small):
 def _foreign_folder(folder, world_layout, lights, sent_levels=None, believed=LAYOUT):
     """A capture folder of a sphere lit by ``world_layout`` (the lights as they are) with the levels compiled
     for ``believed`` (or ``sent_levels``, pattern -> levels, what the rig really drove)."""
-    from nodes.camera.sim.rig import SimTruth
+    from lightstage.nodes.camera.sim.rig import SimTruth
 
     patterns = pattern_set("isotropic")
     cam = SimCamera(64, 64)
@@ -269,9 +269,9 @@ def test_manifest_rig_decodes_on_the_measured_layout(tmp_path):
     folder decodes on the measured layout (the sidecar says which rig); decoded on the paper layout instead,
     the compensated patterns are nearly as good (measured: m 2.0 % vs 1.9 %, normals 0.51 vs 0.52 deg): what
     calibration buys is mostly in compiling the patterns (``lightstage demo calibration`` shows the graph)."""
-    from messages.rig import from_layout
-    from nodes.camera.sim.perturb import perturbed_rig
-    from nodes.camera.sim.render import Lights
+    from lightstage.messages.rig import from_layout
+    from lightstage.nodes.camera.sim.perturb import perturbed_rig
+    from lightstage.nodes.camera.sim.render import Lights
 
     truth = perturbed_rig(from_layout(LAYOUT), seed=3, cameras=False)
     lights = Lights(None, tuple(truth.center), truth.channel_gains)  # distant: the sphere is 1 m across
@@ -289,8 +289,8 @@ def test_manifest_emission_decodes_a_foreign_rigs_own_drive(tmp_path):
     """A foreign rig drives the patterns through its own curve (levels^1.3, as PWM drivers with a gamma do):
     decoded as if it had shown the levels it was given, the maps are far off; with its `emission:` table
     much less so (a bent gradient is not the gradient: the three-pattern decoder recovers what it can)."""
-    from messages.patterns import compile_program
-    from nodes.camera.sim.render import Lights
+    from lightstage.messages.patterns import compile_program
+    from lightstage.nodes.camera.sim.render import Lights
 
     patterns = pattern_set("isotropic")
     prog = compile_program(LAYOUT, patterns, 16)

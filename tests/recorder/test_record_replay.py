@@ -10,11 +10,11 @@ import time
 import numpy as np
 import pytest
 
-from messages.recording import open_recording, recover
-from nodes.roughness.mapfiles import read_maps
+from lightstage.messages.recording import open_recording, recover
+from lightstage.nodes.roughness.mapfiles import read_maps
 from tests.conftest import ROOT
-from tools.verbs.bag import summarize
-from tools.verbs.capture import capture
+from lightstage.tools.verbs.bag import summarize
+from lightstage.tools.verbs.capture import capture
 
 CAPTURE_AND_RECORD = """\
 include:
@@ -81,7 +81,7 @@ def test_recording_holds_every_message_with_publisher_sequence_numbers(launch, t
 
 def test_bag_cli_info_and_export(launch, tmp_path):
     (res,), _ = record(launch, tmp_path)
-    cli = [sys.executable, "-m", "tools.cli", "bag"]
+    cli = [sys.executable, "-m", "lightstage.tools.cli", "bag"]
     out = subprocess.run([*cli, "info", str(tmp_path / "rec" / "session.mcap"), "--json"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     info = json.loads(out.stdout)
@@ -136,7 +136,7 @@ def test_recorder_killed_with_sigkill_leaves_a_readable_recoverable_file(launch,
     assert rec.complete
     seqs = [m.sequence for m in rec.messages()]
     assert seqs == list(range(seen))
-    out = subprocess.run([sys.executable, "-m", "tools.cli", "bag", "recover", str(path), "-o",
+    out = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "bag", "recover", str(path), "-o",
                           str(tmp_path / "cli.mcap")], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert json.loads(out.stdout)["messages"] == seen
 
@@ -154,7 +154,7 @@ def test_ten_sessions_at_4_megapixels_record_without_drops(launch, tmp_path):
 
 def test_bag_play_outside_a_launch_file(launch, tmp_path):
     (res,), _ = record(launch, tmp_path)
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", "bag", "play", str(tmp_path / "rec" / "session.mcap"),
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "bag", "play", str(tmp_path / "rec" / "session.mcap"),
                            "--rate", "0", "--topics", "lights/*"], cwd=ROOT, capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -162,13 +162,13 @@ def test_bag_play_outside_a_launch_file(launch, tmp_path):
 
 
 def test_bag_record_joins_a_running_graph_midstream_and_its_recording_replays(launch, tmp_path):
-    from tools.client import GraphClient, running_graphs
+    from lightstage.tools.client import GraphClient, running_graphs
     la = launch(ROOT / "launch" / "sim_capture.yaml", f"output_dir:={tmp_path / 'live'}", "resolution:=96")
     client = la.wait_ready(60)
     assert capture(client, timeout_s=120)["status"] == "complete"  # before recording: publishers are at seq 14
     gid = client.info["graph_id"]
     log = open(tmp_path / "record.log", "w")
-    rec = subprocess.Popen([sys.executable, "-m", "tools.cli", "bag", "record", "--graph", gid,
+    rec = subprocess.Popen([sys.executable, "-m", "lightstage.tools.cli", "bag", "record", "--graph", gid,
                             "-o", str(tmp_path / "rec"), "--name", "attached"], cwd=ROOT, stdout=log,
                            stderr=subprocess.STDOUT, start_new_session=True)
     try:

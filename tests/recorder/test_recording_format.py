@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from messages.types import Frame
-from messages.wire import decode, decode_raw, encode
-from messages.recording import PADDING_OPCODE, expand, open_recording, pack_frames, recover, unpack_frames
-from nodes.recorder.writer import ALIGN, DirectFile, RecordingWriter
+from lightstage.messages.types import Frame
+from lightstage.messages.wire import decode, decode_raw, encode
+from lightstage.messages.recording import PADDING_OPCODE, expand, open_recording, pack_frames, recover, unpack_frames
+from lightstage.nodes.recorder.writer import ALIGN, DirectFile, RecordingWriter
 
 
 def message(i, size=(64, 64)):
@@ -110,9 +110,9 @@ def test_split_by_duration(tmp_path):
 
 
 def test_player_keeps_the_recorded_timing_scaled_by_rate(tmp_path):
-    from nodes.player.__main__ import PlayerNode
-    from nodes.player.spec import SPEC
-    from nodes.runtime import MockContext
+    from lightstage.nodes.player.__main__ import PlayerNode
+    from lightstage.nodes.player.spec import SPEC
+    from lightstage.nodes.runtime import MockContext
 
     w = RecordingWriter(tmp_path / "rec")
     for i in range(4):  # capture stamps 1 s apart

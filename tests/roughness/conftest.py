@@ -5,12 +5,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.patterns import SETS, compile_program
-from nodes.camera.sim import SimCamera, make_scene, render_patterns
-from nodes.roughness.estimate import Capture, estimate_maps
-from nodes.roughness.lut import get_lut
-from tools.validation.renderer import Sensor, expose
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import SETS, compile_program
+from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+from lightstage.nodes.roughness.estimate import Capture, estimate_maps
+from lightstage.nodes.roughness.lut import get_lut
+from lightstage.tools.validation.renderer import Sensor, expose
 
 
 @dataclass

@@ -12,8 +12,8 @@ fails.
 import numpy as np
 import pytest
 
-from nodes.camera.sim import SimCamera, make_scene
-from nodes.roughness.estimate import FLAGS
+from lightstage.nodes.camera.sim import SimCamera, make_scene
+from lightstage.nodes.roughness.estimate import FLAGS
 from tests.roughness.conftest import simulate
 
 

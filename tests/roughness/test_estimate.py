@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from nodes.camera.sim import SimCamera, make_scene, render_patterns
-from nodes.roughness.estimate import FLAGS, Capture, estimate_maps
+from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+from lightstage.nodes.roughness.estimate import FLAGS, Capture, estimate_maps
 from tests.roughness.conftest import LAYOUT
 
 
@@ -93,8 +93,8 @@ def test_noise_model_lowers_confidence_where_the_specular_is_weak(iso):
 
 def test_complement_patterns(layout, iso):
     """With complements the first moments use both halves; the maps stay as accurate as without them."""
-    from messages.patterns import SETS, compile_program
-    from nodes.roughness.lut import get_lut
+    from lightstage.messages.patterns import SETS, compile_program
+    from lightstage.nodes.roughness.lut import get_lut
     prog = compile_program(layout, SETS["isotropic+complements"], 16)
     lut = get_lut(prog, layout)
     assert lut.method == "shaped"

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from messages.patterns import SETS, compile_program
-from nodes.roughness import lut as L
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import SETS, compile_program
+from lightstage.nodes.roughness import lut as L
 
 
 def test_sigma_over_m_falls_with_the_view_angle(iso):

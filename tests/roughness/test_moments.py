@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from messages.layouts import Layout
-from messages.patterns import SETS, compile_program
-from nodes.roughness import moments as mo
+from lightstage.messages.layouts import Layout
+from lightstage.messages.patterns import SETS, compile_program
+from lightstage.nodes.roughness import moments as mo
 
 N_DENSE = 200_000
 
@@ -133,7 +133,7 @@ def test_isotropic_denominator_never_vanishes():
 @pytest.mark.parametrize("theta_deg, ratio", [(0, 1.39), (60, 1.13)])
 def test_sigma_over_m_of_the_plain_estimator_matches_the_method_notes(dense, theta_deg, ratio):
     """Torrance-Sparrow, Beckmann m = 0.1, dense sphere: sigma / m about 1.39 at normal view, 1.13 at 60 deg."""
-    from messages.brdf import specular_cos
+    from lightstage.messages.brdf import specular_cos
     lay, prog = dense
     t = np.radians(theta_deg)
     n, v = np.array([0.0, 0.0, 1.0]), np.array([np.sin(t), 0.0, np.cos(t)])

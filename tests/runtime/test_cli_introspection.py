@@ -19,7 +19,7 @@ nodes:
 
 
 def cli(*args, timeout=30):
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=timeout, env=dict(os.environ))
     assert proc.returncode == 0, proc.stderr
     return proc.stdout
@@ -55,12 +55,12 @@ def test_introspection_verbs(launch):
 def test_topic_errors_are_clear(launch):
     la = launch(GRAPH)
     la.wait_ready()
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", "topic", "info", "nope"], cwd=ROOT,
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "topic", "info", "nope"], cwd=ROOT,
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 1 and "no topic 'nope' in this graph" in proc.stderr
 
 
 def test_no_graph_running(run_dir):
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", "node", "list"], cwd=ROOT, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "node", "list"], cwd=ROOT, capture_output=True,
                           text=True, timeout=30)
     assert proc.returncode == 1 and "no running graph found" in proc.stderr

@@ -9,8 +9,8 @@ import time
 import numpy as np
 import zmq
 
-from messages.wire import decode
-from nodes.runtime.wiring import PubWiring, SubWiring, Wiring, parse_join
+from lightstage.messages.wire import decode
+from lightstage.nodes.runtime.wiring import PubWiring, SubWiring, Wiring, parse_join
 from tests.conftest import ROOT
 from tests.messages.corrupt import corrupted, valid_frames
 
@@ -33,7 +33,7 @@ def test_garbage_is_counted_and_the_node_survives(tmp_path):
     stats = ctx.socket(zmq.SUB)
     stats.subscribe(b"sink/stats")
     stats.connect(wiring.bind["lossy"])
-    proc = subprocess.Popen([sys.executable, "-m", "nodes.counting_sink", "--wiring", str(wpath)], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "lightstage.nodes.counting_sink", "--wiring", str(wpath)], cwd=ROOT,
                             stderr=subprocess.PIPE, text=True)
     try:
         # Wait for the sink's join marker: its subscription has reached us.

@@ -1,7 +1,7 @@
 """`topic hz`'s statistics, apart from the graph: a burst's rate, then silence reported as silence."""
 
-from messages.wire import Meta
-from tools.verbs.topic import RateWindow
+from lightstage.messages.wire import Meta
+from lightstage.tools.verbs.topic import RateWindow
 
 
 def meta(seq):

@@ -12,9 +12,9 @@ patches used here (128 pixels): a regression fails, an improvement passes.
 import numpy as np
 import pytest
 
-from messages.layouts import even_layout
-from tools.validation.measure import angle_deg, measure, render_once, summarise
-from tools.validation.renderer import FAMILY
+from lightstage.messages.layouts import even_layout
+from lightstage.tools.validation.measure import angle_deg, measure, render_once, summarise
+from lightstage.tools.validation.renderer import FAMILY
 
 
 @pytest.fixture(scope="module")

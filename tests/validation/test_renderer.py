@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from messages import brdf
-from messages.geometry import view_vectors
-from tools.validation import renderer as R
+from lightstage.messages import brdf
+from lightstage.messages.geometry import view_vectors
+from lightstage.tools.validation import renderer as R
 
 ROOT = Path(__file__).resolve().parents[2]
 

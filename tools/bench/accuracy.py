@@ -24,13 +24,13 @@ import sys
 
 import numpy as np
 
-from messages.layouts import layout_from_spec
-from messages.patterns import SETS, compile_program
-from nodes.camera.sim import SimCamera, make_scene, render_patterns
-from nodes.roughness.estimate import Capture, estimate_maps
-from nodes.roughness.lut import get_lut
-from tools.validation.measure import angle_deg
-from tools.validation.renderer import Sensor, expose
+from lightstage.messages.layouts import layout_from_spec
+from lightstage.messages.patterns import SETS, compile_program
+from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+from lightstage.nodes.roughness.estimate import Capture, estimate_maps
+from lightstage.nodes.roughness.lut import get_lut
+from lightstage.tools.validation.measure import angle_deg
+from lightstage.tools.validation.renderer import Sensor, expose
 
 M_BINS = [(0.03, 0.05), (0.075, 0.1), (0.125, 0.15), (0.2, 0.25), (0.3, 0.35), (0.4, 0.5), (0.6, 0.6)]
 THETA_BINS = [(0, 30), (30, 45), (45, 60), (60, 75)]
@@ -134,7 +134,7 @@ M_TARGETS = ((0.1, 0.02), (0.2, 0.02), (0.3, 0.02), (0.5, 0.03))  # (m, median r
 
 def independent(layout, *, pixels: int = 256) -> tuple[list, dict]:
     """Targets and rows of the independent renderer on ``layout``: noise-free and at 1 % sensor noise."""
-    from tools.validation.measure import measure, render_once, summarise
+    from lightstage.tools.validation.measure import measure, render_once, summarise
 
     photos = render_once(layout, pixels=pixels)
     rows = {"noise_free": summarise(measure(layout, photos=photos))}
@@ -188,7 +188,7 @@ def independent(layout, *, pixels: int = 256) -> tuple[list, dict]:
                 sum(r["shape_identified"] * r["pixels"] for r in sel) / sum(r["pixels"] for r in sel), 3),
                 "patches_identified": round(float(np.mean(patches)), 3)})
     # the anisotropic case: a Beckmann lobe (height-correlated Smith, exact Fresnel) with m = (0.1, 0.3)
-    from tools.validation.renderer import FAMILY
+    from lightstage.tools.validation.renderer import FAMILY
     an = measure(layout, materials=FAMILY[:1], roughness=(0.1,), views=((0, 20),), anisotropy=3.0,
                  pattern_set="anisotropic", pixels=pixels)
     mk = an.scene.material >= 0

@@ -29,11 +29,11 @@ import tracemalloc
 
 import numpy as np
 
-from messages.layouts import even_layout
-from messages.patterns import SETS, compile_program
-from nodes.camera.sim import SimCamera, make_scene, render_patterns
-from nodes.roughness.estimate import Capture, estimate_maps
-from nodes.roughness.lut import get_lut
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import SETS, compile_program
+from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+from lightstage.nodes.roughness.estimate import Capture, estimate_maps
+from lightstage.nodes.roughness.lut import get_lut
 
 
 def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536) -> dict:

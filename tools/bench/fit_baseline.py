@@ -40,13 +40,13 @@ import time
 
 import numpy as np
 
-from messages.brdf import ior_from_f0, specular_cos
-from messages.layouts import even_layout
-from messages.patterns import SETS, compile_program
-from nodes.camera.sim import SimCamera, make_scene, render_patterns
-from nodes.camera.sim.render import render_emissions
-from nodes.roughness.estimate import Capture, estimate_maps
-from nodes.roughness.lut import get_lut
+from lightstage.messages.brdf import ior_from_f0, specular_cos
+from lightstage.messages.layouts import even_layout
+from lightstage.messages.patterns import SETS, compile_program
+from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+from lightstage.nodes.camera.sim.render import render_emissions
+from lightstage.nodes.roughness.estimate import Capture, estimate_maps
+from lightstage.nodes.roughness.lut import get_lut
 
 M_BINS = [(0.0, 0.05), (0.05, 0.1), (0.1, 0.2), (0.2, 0.35), (0.35, 0.5), (0.5, 1.0)]
 

@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from messages.types import Frame
-from nodes.separator.hdr import merge_brackets
+from lightstage.messages.types import Frame
+from lightstage.nodes.separator.hdr import merge_brackets
 
 
 def frames(megapixels: float, brackets: int, rng) -> list[Frame]:

@@ -80,8 +80,8 @@ SETTINGS = {"default": {}, "buffered": {"io": "buffered"},
 def recorder_run(folder: Path, count: int, setting: str) -> dict:
     import secrets
     import signal
-    from messages.recording import open_recording
-    from tools.client import GraphClient, GraphError
+    from lightstage.messages.recording import open_recording
+    from lightstage.tools.client import GraphClient, GraphError
     out = folder / f"rec-{setting}"
     launch = folder / "bench.yaml"
     launch.write_text(json.dumps({"nodes": [
@@ -93,7 +93,7 @@ def recorder_run(folder: Path, count: int, setting: str) -> dict:
                     **SETTINGS[setting]}}]}))
     gid = "bench-" + secrets.token_hex(3)
     settle()
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "launch", "--id", gid, str(launch)],
+    proc = subprocess.Popen([sys.executable, "-m", "lightstage.tools.cli", "launch", "--id", gid, str(launch)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 600
@@ -136,7 +136,7 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--settings", default=",".join(SETTINGS))
     args = ap.parse_args(argv)
-    from nodes.synthetic_source.__main__ import synthetic_image
+    from lightstage.nodes.synthetic_source.__main__ import synthetic_image
     image = synthetic_image(W, H, 1, "u2", "noise").tobytes()
     result = {"benchmark": "recorder", "frame": "2048x2048 mono16 (8 MiB)", "frames": args.frames,
               "settings": {}}

@@ -53,7 +53,7 @@ def _raw_receiver(endpoint: str, count: int, out: mp.Queue) -> None:
 
 
 def _raw_sender(endpoint: str, count: int, size: dict) -> None:
-    from nodes.synthetic_source.__main__ import synthetic_image
+    from lightstage.nodes.synthetic_source.__main__ import synthetic_image
     img = synthetic_image(size["width"], size["height"], size["channels"], size["dtype"])
     ctx = zmq.Context()
     s = ctx.socket(zmq.PUSH)
@@ -93,7 +93,7 @@ def run_runtime(size: dict, count: int) -> dict:
             {"name": "sink", "type": "counting_sink", "required": True,
              "params": {"summary_path": str(summary), "exit_after": count, "verify": False},
              "remap": {"frames": "/frames"}}]}))
-        proc = subprocess.run([sys.executable, "-m", "tools.cli", "launch", str(launch)],
+        proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "launch", str(launch)],
                               capture_output=True, text=True, timeout=600)
         if proc.returncode != 0 or not summary.exists():
             raise RuntimeError(f"runtime run failed:\n{proc.stderr[-3000:]}")

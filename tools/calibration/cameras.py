@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from messages.geometry import from_opencv_intrinsics
-from messages.targets import Board
+from lightstage.messages.geometry import from_opencv_intrinsics
+from lightstage.messages.targets import Board
 from .frames import CalibrationError
 
 MIN_CORNERS = 8

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from messages.targets import Fixture
+from lightstage.messages.targets import Fixture
 from .fixture import CameraGeometry, ball_pixels, locate
 
 BOUNDS = {  # calibrated simulated rig (demo calibration): 0.37-0.47 deg, 0.45 %, 0.25 %; nominal: 1.4-3.0 deg, 3 %
@@ -107,7 +107,7 @@ def check_camera(maps: dict, sidecar: dict, fixture: Fixture, center=(0.0, 0.0, 
 
 def check_maps(folders: list[Path], rig, fixture: Fixture) -> dict:
     """Every camera's figures, and whether the rig is healthy (every bound met)."""
-    from nodes.roughness.mapfiles import read_maps
+    from lightstage.nodes.roughness.mapfiles import read_maps
 
     cams = []
     for f in folders:

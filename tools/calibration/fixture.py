@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from messages.geometry import pixel_rays, project_points
-from messages.targets import Fixture
+from lightstage.messages.geometry import pixel_rays, project_points
+from lightstage.messages.targets import Fixture
 from .cameras import Detection, detect
 from .frames import CalibrationError
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from messages.types import Frame, SessionStart
+from lightstage.messages.types import Frame, SessionStart
 
 
 class CalibrationError(ValueError):
@@ -40,8 +40,8 @@ class SessionShots:
 
 def linear_image(frames: list[Frame]) -> tuple[np.ndarray, np.ndarray]:
     """(linear float32 image, saturated mask) of one light state: a frame, or the merge of its exposures."""
-    from nodes.separator.hdr import merge_brackets
-    from nodes.separator.separate import linear
+    from lightstage.nodes.separator.hdr import merge_brackets
+    from lightstage.nodes.separator.separate import linear
 
     if len(frames) > 1:
         m = merge_brackets(frames)
@@ -80,8 +80,8 @@ def from_frames(start: SessionStart, frames) -> SessionShots:
 
 def read_sessions(recording: str | Path, keep=None) -> dict[str, SessionShots]:
     """Every session of a recording (or those whose SessionStart ``keep`` accepts), in one pass, in order."""
-    from messages.recording import RecordingError, open_recording
-    from messages.wire import DecodeError, decode, decode_header
+    from lightstage.messages.recording import RecordingError, open_recording
+    from lightstage.messages.wire import DecodeError, decode, decode_header
 
     rec = open_recording(recording)
     starts: dict[str, SessionStart] = {}

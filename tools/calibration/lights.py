@@ -38,8 +38,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from messages.geometry import rays_at
-from messages.patterns import olat_pattern
+from lightstage.messages.geometry import rays_at
+from lightstage.messages.patterns import olat_pattern
 from .fixture import BallPixels, CameraGeometry, ball_pixels
 from .frames import CalibrationError
 
@@ -173,7 +173,7 @@ def refine(observations: list[tuple[str, int, int, np.ndarray]], cams: dict[str,
     Returns (world-from-board, {LED: position}, {LED: RMS highlight residual in pixels}).
     """
     from scipy.optimize import least_squares
-    from messages.geometry import project_points
+    from lightstage.messages.geometry import project_points
     from .cameras import _matrix
 
     leds = sorted(positions)

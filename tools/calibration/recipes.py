@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from messages.targets import Board
+from lightstage.messages.targets import Board
 
 
 @dataclass
@@ -45,7 +45,7 @@ def camera_views(count: int, board: Board, eyes: list, *, seed: int = 0) -> list
     """Board views for the cameras calibration: the origin view (the board at the subject position, facing the
     front camera: it fixes the world frame) first, then views tilted and moved about the board facing each
     camera in turn (a camera that sees the board only obliquely learns little of its principal point)."""
-    from nodes.camera.sim.targets import board_views, facing
+    from lightstage.nodes.camera.sim.targets import board_views, facing
 
     poses = [board.world_from_board()]
     per = max(1, (count - 1) // max(len(eyes), 1))
@@ -72,8 +72,8 @@ def run_sessions(client, sessions: list[Session], *, recorder: str | None = None
                  timeout_s: float = 900.0, maps: bool = False, say=None) -> tuple[Path, list[dict]]:
     """Capture ``sessions`` on a running graph; returns the finished recording file holding them and each
     session's capture result. The graph must have a recorder (its file is split after the last session)."""
-    from tools.client import GraphError
-    from tools.verbs.capture import capture, find_node
+    from lightstage.tools.client import GraphError
+    from lightstage.tools.verbs.capture import capture, find_node
 
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     rec = find_node(client, "recorder", recorder)

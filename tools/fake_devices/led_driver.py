@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from nodes.light_controller import protocol as P
+from lightstage.nodes.light_controller import protocol as P
 from .pty_device import PtyDevice
 
 

@@ -23,10 +23,10 @@ import socket
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import nodes
-from nodes.runtime.spec import (SMALL_FRAME_BYTES, UNKNOWN_FRAME_BYTES, NodeSpec, ParamError, is_glob, match_topics,
+from lightstage import nodes
+from lightstage.nodes.runtime.spec import (SMALL_FRAME_BYTES, UNKNOWN_FRAME_BYTES, NodeSpec, ParamError, is_glob, match_topics,
                                 resolve_topic)
-from nodes.runtime.wiring import PubWiring, SubWiring, Wiring
+from lightstage.nodes.runtime.wiring import PubWiring, SubWiring, Wiring
 from .parse import LaunchDescription, LaunchError, NodeDecl
 from .registry import RunDirError, run_base
 
@@ -43,7 +43,7 @@ def available_types() -> list[str]:
 def node_spec(type_name: str) -> NodeSpec | None:
     if type_name not in available_types():
         return None
-    return importlib.import_module(f"nodes.{type_name}.spec").SPEC
+    return importlib.import_module(f"lightstage.nodes.{type_name}.spec").SPEC
 
 
 @dataclass

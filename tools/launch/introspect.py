@@ -19,9 +19,9 @@ import time
 
 import zmq
 
-from messages.control import QUERY_TOPIC, Query, QueryReply, decode_control, encode_control, plain
-from messages.types import Log, Stats
-from messages.wire import DecodeError, decode, new_pub_id
+from lightstage.messages.control import QUERY_TOPIC, Query, QueryReply, decode_control, encode_control, plain
+from lightstage.messages.types import Log, Stats
+from lightstage.messages.wire import DecodeError, decode, new_pub_id
 
 
 class QueryError(Exception):

@@ -38,7 +38,7 @@ from typing import Any
 
 import yaml
 
-from messages.document import DocumentError, compose, to_python
+from lightstage.messages.document import DocumentError, compose, to_python
 
 ARG_TYPES = {"str": str, "int": int, "float": float, "bool": bool}
 SUBST = re.compile(r"\$\((\w+)(?:\s+([^)]*?))?\)")

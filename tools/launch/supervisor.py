@@ -30,9 +30,9 @@ from pathlib import Path
 
 import zmq
 
-from messages.control import (TO_LAUNCHER, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
+from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
                               NodeHello, NodeReady, PeerRestarted, Reconnect, decode_control, encode_control, plain)
-from messages.wire import DecodeError, new_pub_id
+from lightstage.messages.wire import DecodeError, new_pub_id
 from .graph import Graph, GraphNode, new_endpoints
 from .registry import write_entry
 
@@ -124,7 +124,7 @@ class Supervisor:
         np_.wiring_path.write_text(np_.gn.wiring.to_json())
         os.chmod(np_.wiring_path, 0o600)
         env = dict(os.environ, LIGHTSTAGE_LAUNCHER_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
-        cmd = [sys.executable, "-m", f"nodes.{np_.gn.spec.type}", "--wiring", str(np_.wiring_path)]
+        cmd = [sys.executable, "-m", f"lightstage.nodes.{np_.gn.spec.type}", "--wiring", str(np_.wiring_path)]
         np_.proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
         np_.state = "running"
         np_.ready = False

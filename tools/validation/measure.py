@@ -19,10 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from messages.patterns import SETS, compile_program
-from nodes.roughness import moments as mo
-from nodes.roughness.estimate import Capture, estimate_maps
-from nodes.roughness.lut import get_lut
+from lightstage.messages.patterns import SETS, compile_program
+from lightstage.nodes.roughness import moments as mo
+from lightstage.nodes.roughness.estimate import Capture, estimate_maps
+from lightstage.nodes.roughness.lut import get_lut
 from .renderer import FAMILY, PatchScene, Sensor, expose, patch_scene, render
 
 ROUGHNESS = (0.05, 0.1, 0.2, 0.3, 0.5)

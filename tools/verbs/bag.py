@@ -66,8 +66,8 @@ def progress(done: int, total: int | None, what: str) -> None:
 
 
 def summarize(path) -> dict:
-    from messages.recording import RecordingError, open_recording
-    from messages.wire import DecodeError, decode
+    from lightstage.messages.recording import RecordingError, open_recording
+    from lightstage.messages.wire import DecodeError, decode
 
     rec = open_recording(path)
     counts: Counter = Counter()
@@ -116,7 +116,7 @@ def summarize(path) -> dict:
 
 
 def run_info(args) -> int:
-    from messages.recording import RecordingError
+    from lightstage.messages.recording import RecordingError
     try:
         info = summarize(args.file)
     except RecordingError as exc:
@@ -148,8 +148,8 @@ def run_info(args) -> int:
 
 def run_one_node(verb: str, type_: str, params: dict, attach=None, stop_after_s: float = 0.0) -> int:
     """Run a graph of one ``type_`` node (``bag record``, ``bag play``) until it ends."""
-    from tools.launch import LaunchError, build
-    from tools.launch.parse import LaunchDescription, NodeDecl, Respawn
+    from lightstage.tools.launch import LaunchError, build
+    from lightstage.tools.launch.parse import LaunchDescription, NodeDecl, Respawn
     from .launch import run_graph
 
     label = f"<bag {verb}>"
@@ -165,7 +165,7 @@ def run_one_node(verb: str, type_: str, params: dict, attach=None, stop_after_s:
 
 
 def run_record(args) -> int:
-    from tools.client import GraphError
+    from lightstage.tools.client import GraphError
     from .launch import attached_graph
     try:
         attach = attached_graph(args.graph or "-")
@@ -191,7 +191,7 @@ def run_play(args) -> int:
 
 
 def run_recover(args) -> int:
-    from messages.recording import recover
+    from lightstage.messages.recording import recover
     src = Path(args.file)
     if not src.exists():
         return fail(f"{src}: no such file")
@@ -203,8 +203,8 @@ def run_recover(args) -> int:
 
 
 def run_export(args) -> int:
-    from messages.recording import RecordingError
-    from tools.capture_folder import export_session
+    from lightstage.messages.recording import RecordingError
+    from lightstage.tools.capture_folder import export_session
     try:
         written = export_session(args.file, args.session, Path(args.out), camera=args.camera, fmt=args.format,
                                  progress=lambda i, n: progress(i, n, "exporting"), skip_damaged=args.skip_damaged)

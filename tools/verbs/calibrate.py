@@ -94,9 +94,9 @@ def register(sub) -> None:
 
 def load_sweep(folder: Path) -> tuple[str, list, list[float]]:
     """(camera, 8-bit images, exposures) of a sweep folder; ValueError naming the problem."""
-    from messages.document import DocumentError, load
-    from messages.names import UnsafeName, inside
-    from tools.capture_folder import ManifestError, read_image
+    from lightstage.messages.document import DocumentError, load
+    from lightstage.messages.names import UnsafeName, inside
+    from lightstage.tools.capture_folder import ManifestError, read_image
 
     path = folder / "sweep.yaml"
     try:
@@ -125,7 +125,7 @@ def load_sweep(folder: Path) -> tuple[str, list, list[float]]:
 
 
 def run_response(args) -> int:
-    from nodes.camera.response import ResponseError, calibrate
+    from lightstage.nodes.camera.response import ResponseError, calibrate
 
     folder = Path(args.folder)
     try:
@@ -151,9 +151,9 @@ def run_init(args) -> int:
 
     import numpy as np
 
-    from messages.geometry import look_at_pose
-    from messages.layouts import LayoutError, layout_from_spec
-    from messages.rig import RigCamera, RigError, from_layout
+    from lightstage.messages.geometry import look_at_pose
+    from lightstage.messages.layouts import LayoutError, layout_from_spec
+    from lightstage.messages.rig import RigCamera, RigError, from_layout
 
     path = Path(args.rig)
     if path.exists() and not args.force:
@@ -187,10 +187,10 @@ def run_init(args) -> int:
 
 
 def run_calibration(args) -> int:
-    from messages.rig import RigError, load_rig
-    from messages.targets import TargetError, load_target
-    from tools.calibration.frames import CalibrationError
-    from tools.client import GraphClient, GraphError
+    from lightstage.messages.rig import RigError, load_rig
+    from lightstage.messages.targets import TargetError, load_target
+    from lightstage.tools.calibration.frames import CalibrationError
+    from lightstage.tools.client import GraphClient, GraphError
 
     try:
         rig = load_rig(args.rig)
@@ -218,7 +218,7 @@ def run_calibration(args) -> int:
 def _capture(client, args, rig, target):
     import numpy as np
 
-    from tools.calibration.recipes import camera_views, fixture_session, run_sessions
+    from lightstage.tools.calibration.recipes import camera_views, fixture_session, run_sessions
 
     eyes = [c.pose_matrix[:3, 3] - np.asarray(rig.center) for c in rig.cameras.values()]
     sessions = camera_views(args.views, target.board, eyes, seed=args.seed) if args.verb == "cameras" else \
@@ -231,7 +231,7 @@ def _capture(client, args, rig, target):
 def _sessions(recording, wanted_set: str):
     """(session id, SessionShots) of a recording's sessions of a pattern set (``olat``: any with one-light
     patterns), in capture order, read in one pass."""
-    from tools.calibration.frames import CalibrationError, read_sessions
+    from lightstage.tools.calibration.frames import CalibrationError, read_sessions
 
     def wanted(start):
         return start.pattern_set == wanted_set or (wanted_set == "olat" and "olat" in start.pattern_set)
@@ -243,8 +243,8 @@ def _sessions(recording, wanted_set: str):
 
 
 def _solve_cameras(rig, target, recording, session, args):
-    from messages.rig import RigCamera
-    from tools.calibration.cameras import detect, solve_rig
+    from lightstage.messages.rig import RigCamera
+    from lightstage.tools.calibration.cameras import detect, solve_rig
 
     sessions = _sessions(recording, "full")
     if session:
@@ -276,7 +276,7 @@ def _fixture(rig, target, shots):
     """Camera geometries, the fixture's pose located from the ``full`` photographs, the board's corners."""
     import numpy as np
 
-    from tools.calibration.fixture import CameraGeometry, locate_all
+    from lightstage.tools.calibration.fixture import CameraGeometry, locate_all
 
     cams = {c: CameraGeometry.from_rig(rig, c) for c in shots.cameras if c in rig.cameras}
     if not cams:
@@ -298,14 +298,14 @@ def _balls(target, T, kind):
 
 
 def _fixture_shots(recording, session):
-    from tools.calibration.frames import read_session
+    from lightstage.tools.calibration.frames import read_session
     return read_session(recording, session) if session else _sessions(recording, "olat")[-1][1]
 
 
 def _solve_lights(rig, target, recording, session, args):
     import numpy as np
 
-    from tools.calibration.lights import olat_images, solve_lights
+    from lightstage.tools.calibration.lights import olat_images, solve_lights
 
     shots = _fixture_shots(recording, session)
     cams, T, located, corners = _fixture(rig, target, shots)
@@ -329,7 +329,7 @@ def _solve_lights(rig, target, recording, session, args):
 def _solve_gains(rig, target, recording, session, args):
     import numpy as np
 
-    from tools.calibration.gains import solve_gains
+    from lightstage.tools.calibration.gains import solve_gains
 
     if "lights" not in rig.calibrations:
         raise ValueError("calibrate the lights first: the gains are measured at the LEDs' measured positions")
@@ -355,7 +355,7 @@ def _solve_gains(rig, target, recording, session, args):
 def _solve_leaks(rig, target, recording, session, args):
     from dataclasses import replace
 
-    from tools.calibration.leaks import leaks_of
+    from lightstage.tools.calibration.leaks import leaks_of
 
     shots = _fixture_shots(recording, session)
     cams, T, _, _ = _fixture(rig, target, shots)
@@ -375,10 +375,10 @@ SOLVERS = {"cameras": _solve_cameras, "lights": _solve_lights, "gains": _solve_g
 
 
 def _check(args, rig, target) -> dict:
-    from tools.calibration.check import check_maps
-    from tools.calibration.recipes import check_session, run_sessions
-    from tools.client import GraphClient
-    from tools.verbs.capture import find_node
+    from lightstage.tools.calibration.check import check_maps
+    from lightstage.tools.calibration.recipes import check_session, run_sessions
+    from lightstage.tools.client import GraphClient
+    from lightstage.tools.verbs.capture import find_node
 
     folders = [Path(f) for f in args.maps]
     if args.graph:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import time
 
-from tools.client import GraphClient, GraphError
+from lightstage.tools.client import GraphClient, GraphError
 from .common import add_graph_arg, fail
 
 
@@ -104,7 +104,7 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
 def recordings(client: GraphClient, session: str) -> dict:
     """What every recorder of the graph, or of a graph attached to it (``bag record``), holds of a session:
     ``{recorder: {"messages", "file"}}``, or ``{"error"}`` for one that failed or holds none of it."""
-    from tools.launch.registry import running_graphs
+    from lightstage.tools.launch.registry import running_graphs
     out = {}
     graphs = [client] + [GraphClient(info=g) for g in running_graphs()
                          if g.get("attached_to") == client.info["graph_id"]]

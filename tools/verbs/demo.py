@@ -49,7 +49,7 @@ def say(text: str) -> None:
 
 
 def run(args) -> int:
-    from tools.client import GraphError
+    from lightstage.tools.client import GraphError
     from .capture import capture
 
     if args.what == "calibration":
@@ -61,7 +61,7 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     graph_id = f"demo-{secrets.token_hex(3)}"
     launch_file = resolve_launch_file("sim_capture")
-    cmd = [sys.executable, "-m", "tools.cli", "launch", "--id", graph_id, str(launch_file), f"output_dir:={out}", f"scene:={args.scene}", f"pattern_set:={args.pattern_set}",
+    cmd = [sys.executable, "-m", "lightstage.tools.cli", "launch", "--id", graph_id, str(launch_file), f"output_dir:={out}", f"scene:={args.scene}", f"pattern_set:={args.pattern_set}",
            f"resolution:={args.resolution}"]
     log_path = out / "demo-graph.log"
     say(f"launching {launch_file.name} (log: {log_path})")
@@ -96,7 +96,7 @@ def run(args) -> int:
 
 
 def _wait_for_graph(graph_id: str, proc, timeout_s: float):
-    from tools.client import GraphClient, GraphError
+    from lightstage.tools.client import GraphClient, GraphError
 
     deadline = time.monotonic() + timeout_s
     while True:
@@ -128,10 +128,10 @@ def _tail(path: Path, n: int = 30) -> str:
 
 def summarise(folder: Path, args, result: dict) -> dict:
     """Accuracy against the simulator's ground truth, validation rendering, the summary figure."""
-    from messages.layouts import Layout
-    from nodes.camera.sim.scenes import SimCamera, make_scene
-    from nodes.roughness.mapfiles import read_maps
-    from tools.rendering import compare, nearest_led, olat_emission, render_scene, scene_from_maps
+    from lightstage.messages.layouts import Layout
+    from lightstage.nodes.camera.sim.scenes import SimCamera, make_scene
+    from lightstage.nodes.roughness.mapfiles import read_maps
+    from lightstage.tools.rendering import compare, nearest_led, olat_emission, render_scene, scene_from_maps
 
     maps, sidecar = read_maps(folder)
     K = np.asarray(sidecar["intrinsics"]).reshape(3, 3)
@@ -154,7 +154,7 @@ def summarise(folder: Path, args, result: dict) -> dict:
     photo = render_scene(truth, layout, emission)
     rendering = render_scene(scene_from_maps(maps, K, pose, mask=valid), layout, emission)
     metrics = compare(rendering, photo, valid)
-    from nodes.roughness.estimate import FLAGS
+    from lightstage.nodes.roughness.estimate import FLAGS
     signal = (maps["flags"] & (FLAGS["no_signal"] | FLAGS["low_signal"] | FLAGS["saturated"])) == 0
     _figure(folder / "summary.png", maps, render_scene(scene_from_maps(maps, K, pose, mask=signal), layout, emission),
             photo, signal, truth.mask)
@@ -172,7 +172,7 @@ def summarise(folder: Path, args, result: dict) -> dict:
 def _figure(path: Path, maps: dict, rendering, photo, valid, object_mask) -> None:
     """The five panels; ``valid`` here is where the maps have signal (confidence aside)."""
     import cv2
-    from nodes.roughness.mapfiles import preview, write_png
+    from lightstage.nodes.roughness.mapfiles import preview, write_png
 
     def tone(img):  # shared exposure for the rendering and the photograph
         return img / max(float(np.percentile(photo[valid], 99.5)), 1e-9)

@@ -43,7 +43,7 @@ def say(text: str) -> None:
 
 
 def _cli(*args, timeout_s: float = 3600.0) -> dict:
-    cmd = [sys.executable, "-m", "tools.cli", *map(str, args)]
+    cmd = [sys.executable, "-m", "lightstage.tools.cli", *map(str, args)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
     if proc.returncode not in (0, 1) or not proc.stdout.strip():
         raise RuntimeError(f"`lightstage {' '.join(map(str, args))}` failed ({proc.returncode}): "
@@ -57,7 +57,7 @@ class Graph:
     def __init__(self, out: Path, label: str, args: list[str]):
         self.id = f"calib-{label}-{secrets.token_hex(2)}"
         self.log = out / f"graph-{label}.log"
-        self.cmd = [sys.executable, "-m", "tools.cli", "launch", "--id", self.id,
+        self.cmd = [sys.executable, "-m", "lightstage.tools.cli", "launch", "--id", self.id,
                     str(resolve_launch_file("calibration_sim")), *args]
 
     def __enter__(self):
@@ -77,9 +77,9 @@ class Graph:
 
 
 def run(args) -> int:
-    from messages.rig import load_rig
-    from nodes.camera.sim.perturb import perturbed_rig
-    from tools.client import GraphError
+    from lightstage.messages.rig import load_rig
+    from lightstage.nodes.camera.sim.perturb import perturbed_rig
+    from lightstage.tools.client import GraphError
 
     t0 = time.monotonic()
     out = Path(args.out).resolve()
@@ -156,9 +156,9 @@ def _angle(a, b):
 
 def _patch_accuracy(cap: dict, truth_path: Path) -> dict:
     """Maps of the test sphere against the simulator's ground truth, per camera (in the true camera)."""
-    from messages.rig import load_rig
-    from nodes.camera.sim.scenes import SimCamera, make_scene
-    from nodes.roughness.mapfiles import read_maps
+    from lightstage.messages.rig import load_rig
+    from lightstage.nodes.camera.sim.scenes import SimCamera, make_scene
+    from lightstage.nodes.roughness.mapfiles import read_maps
 
     truth = load_rig(truth_path)
     out = {}

@@ -6,10 +6,10 @@ import sys
 import threading
 import time
 
-from tools.client import GraphClient, GraphError
-from tools.launch import LaunchError, assign_endpoints, build, load
-from tools.launch.registry import RunDirError, cleanup_stale
-from tools.launch.supervisor import Supervisor
+from lightstage.tools.client import GraphClient, GraphError
+from lightstage.tools.launch import LaunchError, assign_endpoints, build, load
+from lightstage.tools.launch.registry import RunDirError, cleanup_stale
+from lightstage.tools.launch.supervisor import Supervisor
 from .common import fail, print_json, resolve_launch_file
 
 
@@ -84,7 +84,7 @@ def run_graph(graph, graph_id: str | None = None, stop_after_s: float = 0.0) -> 
 
 
 def _watch(sup, graph, stop_after_s: float) -> None:
-    from tools.launch.registry import running_graphs
+    from lightstage.tools.launch.registry import running_graphs
     deadline = time.monotonic() + stop_after_s if stop_after_s else None
     while not sup.stopping:
         if deadline is not None and time.monotonic() >= deadline:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from tools.client import GraphClient, GraphError
+from lightstage.tools.client import GraphClient, GraphError
 from .common import add_graph_arg, fail, print_json
 
 

@@ -22,7 +22,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from tools.capture_folder import ManifestError, process_folder
+    from lightstage.tools.capture_folder import ManifestError, process_folder
 
     folder = Path(args.folder)
     out = Path(args.out) if args.out else folder / "maps"

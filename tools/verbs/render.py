@@ -32,10 +32,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from messages.layouts import Layout
-    from nodes.roughness.mapfiles import preview, read_maps, write_exr, write_png
-    from tools.capture_folder import read_image
-    from tools.rendering import compare, light_emission, render_scene, scene_from_maps, simulated_truth, truth_maps
+    from lightstage.messages.layouts import Layout
+    from lightstage.nodes.roughness.mapfiles import preview, read_maps, write_exr, write_png
+    from lightstage.tools.capture_folder import read_image
+    from lightstage.tools.rendering import compare, light_emission, render_scene, scene_from_maps, simulated_truth, truth_maps
 
     folder = Path(args.maps)
     try:

@@ -20,7 +20,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from tools.report import build_report
+    from lightstage.tools.report import build_report
 
     path = Path(args.path)
     folders = [path] if (path / "maps.json").exists() else sorted(p.parent for p in path.glob("*/maps.json"))
@@ -28,7 +28,7 @@ def run(args) -> int:
         return fail(f"{path}: no maps.json here or in its sub-folders")
     photo = None
     if args.photo:
-        from tools.capture_folder import read_image
+        from lightstage.tools.capture_folder import read_image
         try:
             photo = read_image(Path(args.photo)).astype("float32")
         except ValueError as exc:  # ManifestError: the file named, and why

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from messages.wire import Message, Meta
-from tools.client import GraphClient, GraphError
+from lightstage.messages.wire import Message, Meta
+from lightstage.tools.client import GraphClient, GraphError
 from .common import add_graph_arg, fail, print_json
 
 

@@ -16,7 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from messages.rig import Rig, RigCamera
+from lightstage.messages.rig import Rig, RigCamera
 
 
 def _rotate_towards(d: np.ndarray, angle: np.ndarray, rng) -> np.ndarray:

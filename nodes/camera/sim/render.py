@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from messages.brdf import ior_from_f0, torrance_sparrow_cos
-from messages.layouts import Layout
+from lightstage.messages.brdf import ior_from_f0, torrance_sparrow_cos
+from lightstage.messages.layouts import Layout
 from .scenes import Scene
 
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from messages.layouts import Layout
-from messages.patterns import compile_program
+from lightstage.messages.layouts import Layout
+from lightstage.messages.patterns import compile_program
 from .render import Lights, combine_polarization, expose, render_emissions
 from .scenes import SimCamera, make_scene
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from messages.geometry import intrinsics_matrix, look_at_pose, pixel_rays
+from lightstage.messages.geometry import intrinsics_matrix, look_at_pose, pixel_rays
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from messages.targets import Board, Fixture, Sphere
+from lightstage.messages.targets import Board, Fixture, Sphere
 from .scenes import Scene, SimCamera, _empty, _orthonormal_tangent, _paint
 
 INK, PAPER = 0.03, 0.8
