@@ -6,6 +6,7 @@ Used by the CLI verbs (``node``, ``topic``, ``capture``), the demo and tests.
 from __future__ import annotations
 
 import itertools
+import sys
 import time
 from typing import Iterator
 
@@ -20,7 +21,14 @@ class GraphError(RuntimeError):
     """No graph, several graphs, or the launcher did not answer."""
 
 
-def find_graph(graph_id: str | None = None) -> dict:
+def find_graph(graph_id: str | None = None, needs: str | None = None, say=None) -> dict:
+    """The registry entry of the graph to talk to: ``graph_id``, else the only one that fits.
+
+    With several graphs running, the candidates are those with a node of type ``needs`` (``capture`` needs a
+    light controller: a ``bag record`` graph attached to the capture graph has none), and of a graph with the
+    graphs attached to it, the graph itself (its topics are theirs). ``say`` (default: stderr) is told which
+    graph was picked when there was a choice.
+    """
     try:
         graphs = running_graphs()
     except RunDirError as exc:
@@ -32,15 +40,33 @@ def find_graph(graph_id: str | None = None) -> dict:
         raise GraphError(f"no running graph {graph_id!r} (running: {', '.join(g['graph_id'] for g in graphs) or 'none'})")
     if not graphs:
         raise GraphError("no running graph found (start one with `lightstage launch FILE`)")
-    if len(graphs) > 1:
-        raise GraphError("several graphs are running; pick one with --graph ID: "
-                         + ", ".join(f"{g['graph_id']} ({g['file']})" for g in graphs))
-    return graphs[0]
+    if len(graphs) == 1:
+        return graphs[0]
+    fits = [g for g in graphs if not needs or needs in g.get("node_types", [needs])]
+    why = f"the one with a {needs} node" if needs else ""
+    ids = {g["graph_id"] for g in fits}
+    roots = [g for g in fits if g.get("attached_to") not in ids]
+    if len(roots) == 1:
+        attached = len(fits) - 1
+        why = ", ".join(w for w in (why, f"{attached} graph(s) attached to it" if attached else "") if w)
+        fits = roots
+    listing = ", ".join(f"{g['graph_id']} ({g['file']})" for g in graphs)
+    if not fits:
+        raise GraphError(f"no running graph has a {needs} node (running: {listing})")
+    if len(fits) > 1:
+        raise GraphError(f"several graphs are running{f' with a {needs} node' if needs else ''}; pick one with "
+                         f"--graph ID: " + ", ".join(f"{g['graph_id']} ({g['file']})" for g in fits))
+    (say or _say)(f"using graph {fits[0]['graph_id']} ({fits[0]['file']}): {why}")
+    return fits[0]
+
+
+def _say(text: str) -> None:
+    print(f"lightstage: {text}", file=sys.stderr, flush=True)
 
 
 class GraphClient:
-    def __init__(self, graph_id: str | None = None, info: dict | None = None):
-        self.info = info or find_graph(graph_id)
+    def __init__(self, graph_id: str | None = None, info: dict | None = None, needs: str | None = None):
+        self.info = info or find_graph(graph_id, needs)
         self.zctx = zmq.Context.instance()
         self._pub_id = new_pub_id()
         self._seq = itertools.count()

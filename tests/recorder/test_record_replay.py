@@ -168,7 +168,7 @@ def test_bag_record_joins_a_running_graph_midstream_and_its_recording_replays(la
     assert capture(client, timeout_s=120)["status"] == "complete"  # before recording: publishers are at seq 14
     gid = client.info["graph_id"]
     log = open(tmp_path / "record.log", "w")
-    rec = subprocess.Popen([sys.executable, "-m", "lightstage.tools.cli", "bag", "record", "--graph", gid,
+    rec = subprocess.Popen([sys.executable, "-m", "lightstage.tools.cli", "bag", "record",
                             "-o", str(tmp_path / "rec"), "--name", "attached"], cwd=ROOT, stdout=log,
                            stderr=subprocess.STDOUT, start_new_session=True)
     try:
@@ -177,8 +177,15 @@ def test_bag_record_joins_a_running_graph_midstream_and_its_recording_replays(la
                       for g in running_graphs()):
             assert time.monotonic() < deadline and rec.poll() is None, (tmp_path / "record.log").read_text()
             time.sleep(0.1)
-        res = capture(client, maps=True, timeout_s=120)
+        # the README's workflow: no --graph; capture picks the graph with the light controller and says so
+        cli = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "capture", "--maps", "--timeout", "120"],
+                             cwd=ROOT, capture_output=True, text=True, timeout=180)
+        assert cli.returncode == 0, cli.stderr
+        assert f"using graph {gid} (" in cli.stderr and "the one with a light_controller node" in cli.stderr
+        res = json.loads(cli.stdout)
         assert res["status"] == "complete" and res["maps"]["cam0"]["complete"]
+        attached_id = next(g["graph_id"] for g in running_graphs() if g["attached_to"] == gid)
+        assert [r for r, v in res["recorded"].items() if r.endswith(f"@{attached_id}") and v["messages"] > 0]
         assert la.stop()[0] == 0
         assert rec.wait(20) == 0  # the recording ends with the graph it is attached to
     finally:

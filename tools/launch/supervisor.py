@@ -109,6 +109,7 @@ class Supervisor:
             "graph_id": self.graph.graph_id, "pid": os.getpid(), "query": self.graph.query,
             "file": self.graph.description.file, "started": self.started, "ready": self.graph_ready,
             "run_dir": self.graph.run_dir,
+            "node_types": sorted({d.type for d in self.graph.description.nodes}),
             "attached_to": self.graph.attached.graph_id if self.graph.attached else ""})
 
     def _open_sockets(self) -> None:

@@ -131,7 +131,7 @@ def recordings(client: GraphClient, session: str) -> dict:
 
 def run(args) -> int:
     try:
-        client = GraphClient(args.graph)
+        client = GraphClient(args.graph, needs="light_controller")
         out = capture(client, node=args.node, session=args.session, wait=not args.no_wait, maps=args.maps,
                       timeout_s=args.timeout)
     except GraphError as exc:
