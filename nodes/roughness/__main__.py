@@ -1,8 +1,10 @@
 """Roughness node process (``python -m nodes.roughness``): the shell around :class:`~.collect.Collector`.
 
 It carries out the machine's actions: the lookup table of a session, the
-maps of one camera (``pipeline.process``: estimation and map files), the
-Maps message.
+maps of one camera (``pipeline.process``: estimation and map files, on the
+node's worker thread, so commands such as ``result`` are answered while it
+computes), the Maps message. While maps are being made it logs
+``roughness.progress`` (stage, done, total) every ``PROGRESS_PERIOD_S``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from . import collect as co
 from .pipeline import SessionInfo, process, program_and_lut
 from .spec import SPEC
 
+PROGRESS_PERIOD_S = 2.0
+
 
 class RoughnessNode(NodeLogic):
     def on_start(self):
@@ -33,6 +37,9 @@ class RoughnessNode(NodeLogic):
                 self.ctx.log.error("roughness.config", f"cannot use the rig file: {exc}")
                 self.ctx.stop("bad configuration")
                 return
+        self.progress: dict[tuple[str, str], dict] = {}  # (session, camera) -> stage, done, total, started
+        self._progress_said: dict[tuple[str, str], tuple] = {}
+        self.ctx.call_every(PROGRESS_PERIOD_S, self._log_progress)
         self.driver = Driver(self.ctx, self.collector, self._execute)
         self.driver.feed(Tick())  # arms the idle exit of replays, should nothing ever come
 
@@ -46,30 +53,64 @@ class RoughnessNode(NodeLogic):
 
     def _execute(self, action):
         if isinstance(action, co.PrepareTable):
-            t0 = time.monotonic()
-            try:  # build or load it before frames
-                program_and_lut(action.layout, action.patterns, action.bit_depth,
-                                self.rig.layout() if self.rig else None)
-            except ValueError as exc:
-                self.ctx.log.error("roughness.bad_session", f"session {action.session}: {exc}",
-                                   session=action.session)
-                return None
-            self.ctx.log.info("roughness.session", f"session {action.session}: table ready in "
-                              f"{time.monotonic() - t0:.2f} s", session=action.session)
+            self._prepare_table(action)
         elif isinstance(action, co.Compute):
-            return [co.Computed(action.session, action.camera, self._compute(action))]
+            self._start_compute(action)
         elif isinstance(action, co.Stop):
             self.ctx.stop(action.reason)
         else:
             raise TypeError(f"unknown action {action!r}")
         return None
 
-    def _compute(self, job: co.Compute) -> dict:
+    def _prepare_table(self, action: co.PrepareTable) -> None:
+        """Build or load the session's table before its frames, on the worker thread (the first build for a
+        new layout takes seconds); the maps of the session queue behind it."""
+        t0 = time.monotonic()
+        decode_on = self.rig.layout() if self.rig else None
+
+        def done(_, error) -> None:
+            if isinstance(error, ValueError):
+                self.ctx.log.error("roughness.bad_session", f"session {action.session}: {error}",
+                                   session=action.session)
+            elif error is not None:
+                raise error
+            else:
+                self.ctx.log.info("roughness.session", f"session {action.session}: table ready in "
+                                  f"{time.monotonic() - t0:.2f} s", session=action.session)
+
+        self.ctx.run_in_background(lambda: program_and_lut(action.layout, action.patterns, action.bit_depth,
+                                                           decode_on), done)
+
+    def _start_compute(self, job: co.Compute) -> None:
+        """The maps of one camera on the worker thread; their outcome comes back as a ``Computed`` event."""
+        info = self._session_info(job)
+        key = (job.session, job.camera)
+        started = time.monotonic()
+        self.progress[key] = {"stage": "queued", "done": 0, "total": 1, "started": started}
+
+        def report(stage: str, done: int, total: int) -> None:  # worker thread: one dict assignment
+            self.progress[key] = {"stage": stage, "done": done, "total": total, "started": started}
+
+        p = self.params
+
+        def work():
+            return process(info, job.frames, out_root=p["output_dir"] if p["write_files"] else None,
+                           workers=p["workers"] or None, min_confidence=p["min_confidence"], progress=report)
+
+        def done(outcome, error) -> None:
+            self.progress.pop(key, None)
+            self._progress_said.pop(key, None)
+            self.driver.feed(co.Computed(job.session, job.camera, self._finish(info, outcome, error,
+                                                                              time.monotonic() - started)))
+
+        self.ctx.run_in_background(work, done)
+
+    def _session_info(self, job: co.Compute) -> SessionInfo:
         session, camera, start = job.session, job.camera, job.start
         any_f = next(iter(job.frames.values()))
         cal = start.calibration
         balance = self.rig.channel_balance() if self.rig else cal.get("channel_balance")
-        info = SessionInfo(session=session, camera=camera, layout=job.layout, patterns=tuple(start.patterns),
+        return SessionInfo(session=session, camera=camera, layout=job.layout, patterns=tuple(start.patterns),
                            bit_depth=start.bit_depth, K=np.asarray(any_f.intrinsics).reshape(3, 3),
                            pose=np.asarray(any_f.pose).reshape(4, 4), noise=dict(any_f.noise), units=any_f.units,
                            extra={"scene": start.scene, "calibration": cal, "backend": start.backend,
@@ -77,17 +118,20 @@ class RoughnessNode(NodeLogic):
                            distortion=list(getattr(any_f, "distortion", []) or []),
                            decode_layout=self.rig.layout() if self.rig else None,
                            channel_balance=balance if isinstance(balance, list) else None)
-        p = self.params
-        try:
-            result, sidecar = process(info, job.frames, out_root=p["output_dir"] if p["write_files"] else None,
-                                      workers=p["workers"] or None, min_confidence=p["min_confidence"])
-        except (ValueError, OSError) as exc:
-            self.ctx.log.error("roughness.failed", f"session {session} camera {camera}: {exc}", session=session,
+
+    def _finish(self, info: SessionInfo, outcome, error: BaseException | None, took_s: float) -> dict:
+        session, camera = info.session, info.camera
+        if error is not None:
+            known = isinstance(error, (ValueError, OSError))
+            text = str(error) if known else f"{type(error).__name__}: {error}"
+            self.ctx.log.error("roughness.failed", f"session {session} camera {camera}: {text}", session=session,
                                camera=camera)
-            return {"error": str(exc)}
+            return {"error": text}
+        result, sidecar = outcome
+        p = self.params
         level = "info" if result.complete else "warning"
         self.ctx.log.log(level, "roughness.maps_written" if p["write_files"] else "roughness.maps",
-                         f"session {session} camera {camera}: {len(result.maps)} maps"
+                         f"session {session} camera {camera}: {len(result.maps)} maps in {took_s:.1f} s"
                          + ("" if result.complete else f" (partial: missing {', '.join(result.missing)})"),
                          session=session, camera=camera, folder=sidecar.get("folder", ""),
                          valid_fraction=sidecar.get("summary", {}).get("valid_fraction", -1.0))
@@ -99,9 +143,24 @@ class RoughnessNode(NodeLogic):
                                           capture_ns=time.time_ns()))
         return {"folder": sidecar.get("folder", ""), "complete": result.complete, "missing": result.missing}
 
+    def _log_progress(self) -> None:
+        for (session, camera), pr in list(self.progress.items()):
+            said = (pr["stage"], pr["done"])
+            if self._progress_said.get((session, camera)) == said:
+                continue
+            self._progress_said[(session, camera)] = said
+            self.ctx.log.info("roughness.progress", f"session {session} camera {camera}: {pr['stage']} "
+                              f"{pr['done']}/{pr['total']} ({time.monotonic() - pr['started']:.0f} s)",
+                              session=session, camera=camera, stage=pr["stage"], done=pr["done"],
+                              total=pr["total"])
+
     def on_command(self, name, args):
         if name == "result":
-            return {"cameras": self.collector.results.get(args.get("session"), {})}
+            session = args.get("session")
+            computing = {cam: {k: v for k, v in pr.items() if k != "started"}
+                         | {"elapsed_s": round(time.monotonic() - pr["started"], 1)}
+                         for (s, cam), pr in list(self.progress.items()) if s == session}
+            return {"cameras": self.collector.results.get(session, {}), "computing": computing}
         return super().on_command(name, args)
 
     def stats_extra(self):

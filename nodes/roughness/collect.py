@@ -109,6 +109,7 @@ class Collector:
     open_sessions: set[str] = field(default_factory=set)  # started, not yet closed
     closing: dict[str, _Closing] = field(default_factory=dict)  # sessions whose end arrived
     results: dict[str, dict] = field(default_factory=dict)  # session -> camera -> outcome
+    computing: set[tuple[str, str]] = field(default_factory=set)  # (session, camera): Compute sent, no Computed yet
     unmapped: dict[str, None] = field(default_factory=dict)  # calibration sequences seen (latest few)
     computed: int = 0
     unknown: int = 0
@@ -160,6 +161,7 @@ class Collector:
                 self.closing[end.session] = _Closing(end, expected, now)
             return []
         if isinstance(event, Computed):
+            self.computing.discard((event.session, event.camera))
             self._result(event.session, event.camera, event.outcome)
             if "error" not in event.outcome:
                 self.computed += 1
@@ -228,6 +230,7 @@ class Collector:
         start, layout = self.sessions[session]
         frames = self.frames.pop(key, {})
         self._mark_done(key)
+        self.computing.add(key)
         return [Compute(session, camera, start, layout, frames)]
 
     def _mark_done(self, key) -> None:
@@ -241,7 +244,8 @@ class Collector:
             out += self._close(self.closing.pop(session).end, now)
         if self.idle_due is not None and now >= self.idle_due:
             idle = now - self.last_activity
-            if not self.open_sessions and not len(self.early) and idle >= self.config.exit_when_idle_s - 1e-3:
+            if not self.open_sessions and not self.computing and not len(self.early) \
+                    and idle >= self.config.exit_when_idle_s - 1e-3:
                 self.idle_due = None
                 out += [Log("info", "roughness.idle", f"every session done ({self.computed} maps); stopping"),
                         Stop("idle")]

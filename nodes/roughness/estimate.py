@@ -25,9 +25,11 @@ without ``full``.
 
 from __future__ import annotations
 
+import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -117,12 +119,14 @@ ANISO_MOMENTS = ("q-1", "q-2")
 
 
 def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, *, tile_px: int = 65536,
-                  workers: int | None = None, min_confidence: float = 0.5) -> MapsResult:
+                  workers: int | None = None, min_confidence: float = 0.5,
+                  progress: Callable[[str, int, int], None] | None = None) -> MapsResult:
     """Maps of one camera (see module docstring). Pure function of its inputs.
 
     Tiles of ``tile_px`` pixels are processed by ``workers`` threads (default:
     the CPU count, at most 4); numpy releases the GIL inside each operation and
     tiles write disjoint rows, so the result does not depend on ``workers``.
+    ``progress("estimate", tiles_done, tiles)`` is called as tiles finish.
     """
     available = [p for p in program.patterns if p in capture.specular and p in capture.diffuse]
     missing = [p for p in program.patterns if p not in available]
@@ -166,13 +170,20 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
                            do_rough=do_rough, do_aniso=do_aniso, min_confidence=min_confidence)
 
     starts = range(0, h, tile_rows)
+    finished = itertools.count(1)
+
+    def run_and_count(r0: int) -> None:
+        run(r0)
+        if progress is not None:
+            progress("estimate", next(finished), len(starts))  # count() is atomic under the GIL
+
     workers = min(4, os.cpu_count() or 1) if workers is None else workers
     if workers <= 1 or len(starts) == 1:
         for r0 in starts:
-            run(r0)
+            run_and_count(r0)
     else:
         with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(run, starts))
+            list(pool.map(run_and_count, starts))
     labels = {k: LABELS[k] for k in maps}
     return MapsResult(maps, missing, omitted, labels)
 

@@ -102,12 +102,15 @@ def summarise(maps: dict) -> dict:
     return out
 
 
-def write_maps(folder: Path, maps: dict, sidecar: dict) -> dict:
-    """Write every map (EXR + PNG preview) and the sidecar; returns the sidecar as written."""
+def write_maps(folder: Path, maps: dict, sidecar: dict, progress=None) -> dict:
+    """Write every map (EXR + PNG preview) and the sidecar; returns the sidecar as written.
+    ``progress("write", maps_written, maps)`` is called after each map."""
     folder.mkdir(parents=True, exist_ok=True)
     files = {}
     attrs = {k: sidecar.get(k, "") for k in ("session", "camera", "layout_hash", "lut_version")}
-    for name, arr in maps.items():
+    for i, (name, arr) in enumerate(maps.items()):
+        if progress is not None and i:
+            progress("write", i, len(maps))
         entry = {}
         if arr.dtype != np.uint8:
             write_exr(folder / f"{name}.exr", arr, {**attrs, "map": name})
@@ -125,6 +128,8 @@ def write_maps(folder: Path, maps: dict, sidecar: dict) -> dict:
     tmp = folder / "maps.json.tmp"
     tmp.write_text(json.dumps(doc, indent=1, sort_keys=True, default=str))
     os.replace(tmp, folder / "maps.json")
+    if progress is not None:
+        progress("write", len(maps), len(maps))
     return doc
 
 

@@ -67,14 +67,20 @@ def program_and_lut(layout: Layout, patterns, bit_depth: int, decode_layout: Lay
 
 
 def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: int | None = None,
-            min_confidence: float = 0.5) -> tuple[MapsResult, dict]:
+            min_confidence: float = 0.5, progress=None) -> tuple[MapsResult, dict]:
     """Estimate the maps of one camera's session; write them under ``out_root`` if given.
 
     ``frames`` maps pattern id -> what the separator made of it: a SeparatedFrame message or the
     separator's ``Separated`` (``specular``, ``diffuse`` and ``saturated`` are used).
+    ``progress(stage, done, total)``, if given, hears of the stages ``table``, ``estimate`` (tiles) and
+    ``write`` (maps) as they advance.
     """
     t0 = time.monotonic()
+    if progress is not None:
+        progress("table", 0, 1)
     program, lut = program_and_lut(info.layout, info.patterns, info.bit_depth, info.decode_layout, info.emission)
+    if progress is not None:
+        progress("table", 1, 1)
     decoded_on = info.decode_layout if info.decode_layout is not None else info.layout
     sat = None
     for f in frames.values():
@@ -86,7 +92,7 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     cap = Capture({p: f.specular for p, f in frames.items()}, {p: f.diffuse for p, f in frames.items()}, info.K,
                   info.pose, saturated=sat, noise=info.noise or None, scale_map=scale_map, linearity=linearity,
                   distortion=list(info.distortion))
-    result = estimate_maps(cap, program, lut, workers=workers, min_confidence=min_confidence)
+    result = estimate_maps(cap, program, lut, workers=workers, min_confidence=min_confidence, progress=progress)
     balance = info.channel_balance
     if balance and "diffuse_albedo" in result.maps and result.maps["diffuse_albedo"].ndim == 3 \
             and result.maps["diffuse_albedo"].shape[2] == len(balance):
@@ -117,7 +123,7 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     sidecar["warnings"] = list(sidecar.get("warnings", [])) + warnings
     if out_root is not None:
         folder = inside(out_root, check_session_id(info.session), path_component(info.camera, "camera name"))
-        sidecar = write_maps(folder, result.maps, sidecar)
+        sidecar = write_maps(folder, result.maps, sidecar, progress=progress)
         sidecar["folder"] = str(Path(folder).resolve())  # absolute: the caller's working folder is not the node's
     return result, sidecar
 

@@ -78,6 +78,14 @@ class MockContext(Context):
     def monotonic(self) -> float:
         return self._clock
 
+    def run_in_background(self, job, done) -> None:
+        """Runs the job at once (tests see its outcome synchronously)."""
+        try:
+            result, error = job(), None
+        except Exception as exc:  # noqa: BLE001
+            result, error = None, exc
+        done(result, error)
+
     def advance(self, seconds: float) -> None:
         """Move the clock forward, running every timer that falls due."""
         end = self._clock + seconds

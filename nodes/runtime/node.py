@@ -12,7 +12,13 @@ the sockets, and dispatches:
 * ``on_stop()`` on shutdown (SIGINT/SIGTERM, launcher death, ``ctx.stop``).
 
 Handlers run one at a time in the main thread; an exception in a handler is
-logged as ``node.handler_error`` and the node keeps running.
+logged as ``node.handler_error`` and the node keeps running. Work too long for
+a handler (the maps of a session) goes to ``ctx.run_in_background(job, done)``:
+``job()`` runs on the node's worker thread, one job at a time in order, while
+the main thread keeps answering commands and messages; ``done(result, error)``
+then runs in the main thread. A job never publishes or logs through ``ctx``
+(the sockets belong to the main thread); it can leave progress in an attribute
+that a handler or timer reads.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import heapq
 import itertools
 import json
 import os
+import queue
 import signal
 import sys
 import threading
@@ -169,6 +176,10 @@ class Context:
     def topic(self, port: str) -> str: raise NotImplementedError
     def subscribed_topics(self, port: str) -> list[str]: raise NotImplementedError
 
+    def run_in_background(self, job: Callable[[], Any], done: Callable[[Any, BaseException | None], None]) -> None:
+        """Run ``job()`` off the main thread (one job at a time, in order); then ``done(result, error)`` in it."""
+        raise NotImplementedError
+
     def now_ns(self) -> int:
         return time.time_ns()
 
@@ -212,6 +223,8 @@ class NodeRunner(Context):
         self.control: zmq.Socket | None = None
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
+        self._jobs: queue.SimpleQueue | None = None  # started with the first background job
+        self._finished: queue.SimpleQueue = queue.SimpleQueue()
         self._launcher_pid = int(os.environ.get("LIGHTSTAGE_LAUNCHER_PID", "0") or 0)
         self._ports: dict[str, PubWiring] = {p.port: p for p in wiring.publications}
         self.logic = logic_cls(self, self.params)
@@ -253,6 +266,30 @@ class NodeRunner(Context):
         t = Timer(time.monotonic() + period_s, fn, period_s)
         heapq.heappush(self._timers, (t.due, next(self._tick), t))
         return t
+
+    def run_in_background(self, job, done) -> None:
+        if self._jobs is None:
+            self._jobs = queue.SimpleQueue()
+            threading.Thread(target=self._worker, name=f"{self.name}-worker", daemon=True).start()
+        self._jobs.put((job, done))
+
+    def _worker(self) -> None:
+        while True:
+            job, done = self._jobs.get()
+            try:
+                outcome = (job(), None)
+            except BaseException as exc:  # noqa: BLE001 - handed to done() in the main thread
+                outcome = (None, exc)
+            self._finished.put((done, *outcome))
+            self._wake()
+
+    def _run_finished(self) -> None:
+        while True:
+            try:
+                done, result, error = self._finished.get_nowait()
+            except queue.Empty:
+                return
+            self._call(done, result, error)
 
     def stop(self, reason: str = "", code: int = 0) -> None:
         if not self._stopping:
@@ -505,6 +542,7 @@ class NodeRunner(Context):
                 if sock in events and not self._stopping:
                     for msg, meta in sub.receive(self._decode_error):
                         self._call(self.logic.on_message, sub.port, msg, meta)
+            self._run_finished()
             self._run_timers()
         return self._shutdown()
 

@@ -162,3 +162,26 @@ def test_opencv_image_sequence_in_order(tmp_path):
     assert [int(s.image[0, 0]) for s in got] == [1000, 2000, 3000] and got[0].bit_depth == 16
     with pytest.raises(CaptureFailed, match="image sequence ended after 3 frames"):
         cam.capture(None, 0.0)
+
+
+def test_roughness_node_answers_result_while_it_computes_and_reports_progress(launch, tmp_path):
+    """The maps are made on the node's worker thread: `result` is answered at once meanwhile, with the stage
+    reached (before, the node answered nothing until the maps were written, and `capture --maps` gave up)."""
+    la = launch(LAUNCH / "sim_capture.yaml", f"output_dir:={tmp_path / 'maps'}", "resolution:=384",
+                "roughness.workers:=1")
+    client = la.wait_ready(60)
+    res = capture(client, maps=False, timeout_s=120)
+    assert res["status"] == "complete"
+    stages, latencies = [], []
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        t0 = time.monotonic()
+        answer = client.command("roughness", "result", {"session": res["session"]}, timeout_s=10)
+        latencies.append(time.monotonic() - t0)
+        stages += [pr["stage"] for pr in answer["computing"].values()]
+        if answer["cameras"]:
+            break
+        time.sleep(0.02)
+    assert answer["cameras"]["cam0"]["complete"], answer
+    assert {"estimate", "write"} & set(stages), stages  # seen while computing
+    assert max(latencies) < 0.5, latencies  # the whole computation takes seconds at this size

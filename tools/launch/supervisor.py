@@ -78,6 +78,8 @@ class PendingCommand:
     node: str
     reply: object  # callable(ok, result, error): answers the tool that asked
     deadline: float
+    name: str = ""
+    timeout_s: float = 0.0
 
 
 class Supervisor:
@@ -348,14 +350,15 @@ class Supervisor:
         rid = next(self._ids)
         if not self._send_control(np_, NodeCommand(id=rid, name=name, args=plain(args))):
             raise RuntimeError(f"node {np_.name} is not connected ({np_.state})")
-        self.pending_commands[rid] = PendingCommand(np_.name, reply, time.monotonic() + timeout_s)
+        self.pending_commands[rid] = PendingCommand(np_.name, reply, time.monotonic() + timeout_s, name, timeout_s)
 
     def _expire_commands(self) -> None:
         now = time.monotonic()
         for rid, pending in list(self.pending_commands.items()):
             if now > pending.deadline:
                 del self.pending_commands[rid]
-                pending.reply(False, None, f"node {pending.node} did not answer in time")
+                pending.reply(False, None, f"node {pending.node} did not answer {pending.name!r} within "
+                                           f"{pending.timeout_s:.0f} s")
 
     def _fail_commands_of(self, node: str, why: str) -> None:
         for rid, pending in list(self.pending_commands.items()):

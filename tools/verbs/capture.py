@@ -6,6 +6,7 @@ import json
 import time
 
 from lightstage.tools.client import GraphClient, GraphError
+from lightstage.tools.progress import StageBars
 from .common import add_graph_arg, fail
 
 
@@ -34,27 +35,43 @@ def find_node(client: GraphClient, node_type: str, name: str | None) -> str:
     return nodes[0]["name"]
 
 
+COMMAND_S = 30.0  # one command's deadline, within the overall timeout
+
+
 def capture(client: GraphClient, *, node: str | None = None, session: str | None = None, wait: bool = True,
-            maps: bool = False, timeout_s: float = 300.0, poll_s: float = 0.2, setup: dict | None = None) -> dict:
+            maps: bool = False, timeout_s: float = 300.0, poll_s: float = 0.2, setup: dict | None = None,
+            progress=None) -> dict:
     """Start a session and (optionally) wait for its end and its maps. Used by the CLI, the demo and the
     calibrations (``setup``: the light controller's per-session ``pattern_set``, ``polarizations``, ``scene``).
 
     It asks the nodes (their ``result`` command) rather than listening to topics, so a
-    message published before a listener joined cannot be missed.
+    message published before a listener joined cannot be missed. ``timeout_s`` bounds the whole call; each
+    command gets what is left of it (at most ``COMMAND_S``). ``progress(stage, done, total)`` hears of the
+    session's photographs and of the maps being made.
     """
+    deadline = time.monotonic() + timeout_s
+
+    def ask(target: str, name: str, args: dict | None = None):
+        left = deadline - time.monotonic()
+        try:
+            return client.command(target, name, args, timeout_s=max(1.0, min(COMMAND_S, left)))
+        except GraphError as exc:
+            raise GraphError(f"{target} {name!r}: {exc}") from None
+
     lights = find_node(client, "light_controller", node)
     restarts = {n["name"]: n["restarts"] for n in client.request("nodes") if n["type"] == "roughness"}
     args = dict(setup or {})
     if session:
         args["session"] = session
-    started = client.command(lights, "capture", args, timeout_s=30.0)
+    started = ask(lights, "capture", args)
     sid = started["session"]
     out = {"session": sid, "node": lights, "steps": started["steps"]}
     if not wait:
         return out
-    deadline = time.monotonic() + timeout_s
     while True:
-        res = client.command(lights, "result", {"session": sid})
+        res = ask(lights, "result", {"session": sid})
+        if progress is not None and res["status"] == "running":
+            progress("steps", res.get("step", 0), max(1, started["steps"]))
         if res["status"] != "running" and res.get("rerun"):  # aborted by a restart, captured again
             out.setdefault("reruns", []).append({"session": sid, "reason": res["reason"]})
             sid = out["session"] = res["rerun"]
@@ -75,13 +92,20 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
     if maps and res["status"] == "complete":
         expected = set(started["cameras"])
         got: dict = {}
+        unanswered: dict[str, str] = {}  # roughness node -> why its last `result` failed
         while set(got) < expected:
             nodes = {n["name"]: n for n in client.request("nodes") if n["type"] == "roughness"}
             for m in nodes:
                 try:
-                    got.update(client.command(m, "result", {"session": sid})["cameras"])
-                except GraphError:
-                    pass  # restarting: asked again below
+                    answer = ask(m, "result", {"session": sid})
+                except GraphError as exc:
+                    unanswered[m] = str(exc)  # restarting: asked again below
+                    continue
+                unanswered.pop(m, None)
+                got.update(answer["cameras"])
+                for cam, pr in (answer.get("computing") or {}).items():
+                    if progress is not None and cam not in got:
+                        progress(f"{cam} {pr['stage']}", pr["done"], pr["total"])
             if set(got) >= expected:
                 break
             lost = [n for name, n in nodes.items() if n["restarts"] > restarts.get(name, 0) and n["ready"]]
@@ -92,7 +116,9 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
                                          f"from its recording: `lightstage launch replay`)"}
                 break
             if time.monotonic() > deadline:
-                raise GraphError(f"maps of {sorted(expected - set(got))} did not arrive within {timeout_s:.0f} s")
+                why = "; ".join(unanswered.values())
+                raise GraphError(f"maps of {sorted(expected - set(got))} did not arrive within {timeout_s:.0f} s"
+                                 + (f" ({why})" if why else ""))
             time.sleep(poll_s)
         out["maps"] = {c: r for c, r in got.items() if "error" not in r}
         failed = {c: r["error"] for c, r in got.items() if "error" in r}
@@ -132,8 +158,9 @@ def recordings(client: GraphClient, session: str) -> dict:
 def run(args) -> int:
     try:
         client = GraphClient(args.graph, needs="light_controller")
-        out = capture(client, node=args.node, session=args.session, wait=not args.no_wait, maps=args.maps,
-                      timeout_s=args.timeout)
+        with StageBars("capture") as bars:
+            out = capture(client, node=args.node, session=args.session, wait=not args.no_wait, maps=args.maps,
+                          timeout_s=args.timeout, progress=bars)
     except GraphError as exc:
         return fail(str(exc))
     print(json.dumps(out))

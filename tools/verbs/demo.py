@@ -50,6 +50,7 @@ def say(text: str) -> None:
 
 def run(args) -> int:
     from lightstage.tools.client import GraphError
+    from lightstage.tools.progress import StageBars
     from .capture import capture
 
     if args.what == "calibration":
@@ -72,7 +73,8 @@ def run(args) -> int:
             client.wait_ready(60.0)
             t_ready = time.monotonic()
             say("graph ready; capturing one session")
-            result = capture(client, maps=True, timeout_s=args.timeout)
+            with StageBars("demo") as bars:
+                result = capture(client, maps=True, timeout_s=args.timeout, progress=bars)
             t_captured = time.monotonic()
         except GraphError as exc:
             _stop(proc)
