@@ -190,7 +190,9 @@ class FrameNotice(Message):
     ``step`` :attr:`READY` (-1) answers a SessionStart: the camera has prepared
     for the session (``status`` "ok") or cannot take it (``status`` "error",
     ``detail`` says why). The light controller lights step 0 only when every
-    camera of the session is ready.
+    camera of the session is ready. A camera whose preparation takes long sends
+    ``status`` "preparing" now and then (``detail``: how far it got); the light
+    controller waits for it as long as it keeps saying so.
     """
 
     SCHEMA = "FrameNotice"
@@ -201,7 +203,7 @@ class FrameNotice(Message):
     step: int
     pattern: str
     polarization: str
-    status: str  # "ok" | "error"
+    status: str  # "ok" | "error" | "preparing" (step READY only)
     detail: str
     frame_seq: int
 

@@ -18,6 +18,13 @@ frame for it arrives. Capturing for such a state would photograph the
 current lights under an old tag, so the node captures only for the newest
 step of the session it prepared: a state for a step it has already
 delivered, or for an earlier session, is skipped, counted and logged.
+
+A session is prepared (the backend's ``begin_session``: the simulator renders
+the session there, seconds to minutes at 2048^2) on the node's worker thread;
+meanwhile the node says every ``PREPARING_NOTICE_S`` that it is still
+preparing (a FrameNotice READY with status "preparing" and how far it got, and
+a ``camera.progress`` log line), so the light controller keeps waiting, and
+light states that arrive meanwhile are captured, in order, once it is ready.
 """
 
 from __future__ import annotations
@@ -36,6 +43,8 @@ from .exposure import next_exposure
 from .linearity import assess
 from .response import ResponseCurve, ResponseError
 from .spec import SPEC
+
+PREPARING_NOTICE_S = 2.0
 
 
 class CameraNode(NodeLogic):
@@ -63,6 +72,9 @@ class CameraNode(NodeLogic):
         self.earlier_sessions: deque[str] = deque(maxlen=64)
         self.black_level = self.params["black_level"]
         self.linearity: str | None = None  # this session's verdict, from its first frame
+        self.preparing: dict | None = None  # session, stage, done, total while a session is being prepared
+        self._held: list[LightState] = []  # light states that came while preparing
+        self.ctx.call_every(PREPARING_NOTICE_S, self._say_preparing)
         self.response = None
         if self.error:
             self.ctx.log.error("camera.unavailable", self.error)
@@ -116,6 +128,9 @@ class CameraNode(NodeLogic):
             self.session, self.delivered_step = msg.session, -1
             self._prepare(msg)
         elif isinstance(msg, LightState):
+            if self.preparing is not None:
+                self._held.append(msg)
+                return
             stale = self._stale(msg)
             if stale:
                 self.stale_states += 1
@@ -126,28 +141,61 @@ class CameraNode(NodeLogic):
             self._capture(msg)
 
     def _prepare(self, start: SessionStart) -> None:
-        """Get ready for a session and tell the light controller (FrameNotice step READY)."""
-        detail = ""
+        """Get ready for a session on the worker thread, then tell the light controller (FrameNotice READY)."""
         self.linearity = None
-        if self.available:
-            t0 = time.monotonic()
-            try:
-                self.backend.begin_session(start)
-                if self.params["black_level"] < 0:  # the lights are off until every camera is ready
-                    dark = self.backend.dark_frame()
-                    self.black_level = float(np.median(dark))
-                    self.ctx.log.info("camera.black_level", f"black level {self.black_level:g} DN from a dark frame",
-                                      session=start.session, black_level=self.black_level)
+        if not self.available:
+            self._ready_notice(start.session, self.error or "camera not open")
+            return
+        t0 = time.monotonic()
+        measure_black = self.params["black_level"] < 0
+        self.preparing = {"session": start.session, "stage": "starting", "done": 0, "total": 1}
+
+        def report(stage: str, done: int, total: int) -> None:  # worker thread: one assignment
+            self.preparing = {"session": start.session, "stage": stage, "done": done, "total": total}
+
+        def work():
+            self.backend.begin_session(start, progress=report)
+            if measure_black:  # the lights are off until every camera is ready
+                return float(np.median(self.backend.dark_frame()))
+            return None
+
+        def done(black, error) -> None:
+            self.preparing = None
+            detail = ""
+            if isinstance(error, (CaptureFailed, CameraUnavailable, ValueError, KeyError)):
+                detail = f"cannot prepare for session {start.session}: {error}"
+            elif error is not None:
+                detail = f"cannot prepare for session {start.session}: {type(error).__name__}: {error}"
+            if detail:
+                self.ctx.log.error("camera.session_failed", detail, session=start.session)
+            else:
+                if black is not None:
+                    self.black_level = black
+                    self.ctx.log.info("camera.black_level", f"black level {black:g} DN from a dark frame",
+                                      session=start.session, black_level=black)
                 self.ctx.log.info("camera.session", f"prepared for session {start.session} in "
                                   f"{time.monotonic() - t0:.2f} s", session=start.session)
-            except (CaptureFailed, CameraUnavailable, ValueError, KeyError) as exc:
-                detail = f"cannot prepare for session {start.session}: {exc}"
-                self.ctx.log.error("camera.session_failed", detail, session=start.session)
-        else:
-            detail = self.error or "camera not open"
+            self._ready_notice(start.session, detail)
+            held, self._held = self._held, []
+            for state in held:
+                self.on_message("state", state, None)
+
+        self.ctx.run_in_background(work, done)
+
+    def _ready_notice(self, session: str, detail: str, status: str | None = None) -> None:
         self.ctx.publish("notices", FrameNotice(camera=self.ctx.name, step=FrameNotice.READY, pattern="",
-                                                polarization="", status="error" if detail else "ok", detail=detail,
-                                                frame_seq=-1, session=start.session, capture_ns=time.time_ns()))
+                                                polarization="", status=status or ("error" if detail else "ok"),
+                                                detail=detail, frame_seq=-1, session=session,
+                                                capture_ns=time.time_ns()))
+
+    def _say_preparing(self) -> None:
+        pr = self.preparing
+        if pr is None:
+            return
+        how = f"{pr['stage']} {pr['done']}/{pr['total']}"
+        self._ready_notice(pr["session"], how, status="preparing")
+        self.ctx.log.info("camera.progress", f"preparing session {pr['session']}: {how}", session=pr["session"],
+                          stage=pr["stage"], done=pr["done"], total=pr["total"])
 
     def _stale(self, state: LightState) -> str:
         """Why a light state is no longer the lights' (empty: capture for it)."""

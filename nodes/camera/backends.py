@@ -58,8 +58,9 @@ class CameraBackend:
     def open(self) -> dict:
         return {}
 
-    def begin_session(self, start) -> None:
-        """``start`` is the SessionStart message."""
+    def begin_session(self, start, progress=None) -> None:
+        """``start`` is the SessionStart message; ``progress(stage, done, total)``, if given, hears of a long
+        preparation (it runs on the node's worker thread)."""
 
     def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
         """A photograph of ``state`` (``bracket``: its index in an HDR set, for backends that seed noise)."""
@@ -116,7 +117,7 @@ class SimBackend(CameraBackend):
                          intrinsics=tuple(p["intrinsics"]), pose_rows=tuple(p["pose"]),
                          distortion=tuple(p["distortion"]), supersample=p["supersample"])
 
-    def begin_session(self, start) -> None:
+    def begin_session(self, start, progress=None) -> None:
         from lightstage.messages.layouts import Layout
         from .sim.rig import SensorParams, SimRig, SimTruth
         p = self.params
@@ -135,7 +136,7 @@ class SimBackend(CameraBackend):
         if truth is not None and truth.layout.n != layout.n:
             raise ValueError(f"the sim truth has {truth.layout.n} lights, the session's layout {layout.n}")
         self.rig = SimRig(start.session, self.camera_name, cam, layout, start.patterns, start.bit_depth,
-                          start.scene or {"name": "orange"}, sensor, truth)
+                          start.scene or {"name": "orange"}, sensor, truth, progress=progress)
 
     def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
         rig = getattr(self, "rig", None)

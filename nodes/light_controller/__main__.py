@@ -216,7 +216,8 @@ class LightController(NodeLogic):
             return
         source, pub_id = (meta.source, meta.pub_id) if meta is not None else (None, 0)
         if msg.step == FrameNotice.READY:
-            self.driver.feed(sq.Ready(msg.session, msg.camera, msg.status == "ok", msg.detail, source, pub_id))
+            self.driver.feed(sq.Ready(msg.session, msg.camera, msg.status == "ok", msg.detail, source, pub_id,
+                                      preparing=msg.status == "preparing"))
         else:
             self.driver.feed(sq.Delivered(msg.session, msg.camera, msg.step, msg.status == "ok", msg.detail,
                                           source, pub_id))

@@ -7,8 +7,10 @@ One session shows every (polarization, pattern) step in order::
                                  --error or frame_timeout_s--> showing (same step, attempt 1) or abort
 
 * **preparing**: the SessionStart is out; the lights stay dark until every
-  camera has answered it (``Ready``), for at most ``ready_timeout_s``
-  (0: do not wait, for cameras that never answer).
+  camera has answered it (``Ready``). A camera that takes long to prepare
+  says so now and then (``Ready`` with ``preparing``); one that is silent for
+  ``ready_timeout_s`` (0: do not wait, for cameras that never answer) aborts
+  the session.
 * **showing**: the device was asked to show the step (action ``Show``); its
   answer is ``Shown`` (latch time) or ``ShowFailed``.
 * **settling**: ``settle_s`` after the latch, the state is announced
@@ -54,6 +56,7 @@ class Ready:
     detail: str = ""
     source: str | None = None  # None: the camera itself (tests without headers)
     pub_id: int = 0
+    preparing: bool = False  # not an answer yet: still preparing (``detail`` says how far)
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,7 @@ class _Session:
     step: int = 0
     attempt: int = 0
     ready: set = field(default_factory=set)
+    heard: dict = field(default_factory=dict)  # camera -> when it last said it is preparing (or the start)
     delivered: set = field(default_factory=set)
     frames_received: int = 0
     retries: int = 0
@@ -242,6 +246,8 @@ class Sequencer:
                Log("info", "lights.session_start", f"session {s.id}: {len(s.steps)} steps", {"session": s.id})]
         if self.timing.ready_timeout_s and s.cameras:  # dark until every camera answered the SessionStart
             self.state = "preparing"
+            s.heard = {c: now for c in s.cameras}
+            self._started_preparing = now
             self._due = now + self.timing.ready_timeout_s
             return out
         return out + self._show()
@@ -271,11 +277,19 @@ class Sequencer:
             return [forged]
         if self.state != "preparing":
             return []  # a late answer (ready_timeout_s 0, or after the lights came on)
+        if ev.preparing:
+            if ev.camera in s.ready:
+                return []
+            s.heard[ev.camera] = now
+            self._due = min(s.heard[c] for c in s.cameras if c not in s.ready) + self.timing.ready_timeout_s
+            return [Log("info", "lights.camera_preparing", f"session {s.id}: camera {ev.camera} is preparing"
+                        + (f" ({ev.detail})" if ev.detail else ""), {"session": s.id, "camera": ev.camera})]
         if not ev.ok:
             return self._abort(f"camera {ev.camera} cannot take the session: {ev.detail}")
         s.ready.add(ev.camera)
         if s.ready >= set(s.cameras):
             return self._show()
+        self._due = min(s.heard[c] for c in s.cameras if c not in s.ready) + self.timing.ready_timeout_s
         return []
 
     def _on_Delivered(self, ev: Delivered, now: float) -> list:
@@ -343,8 +357,13 @@ class Sequencer:
             return []
         s = self.session
         if self.state == "preparing":
-            missing = sorted(set(s.cameras) - s.ready)
-            return self._abort(f"camera {', '.join(missing)} not ready for the session within "
+            silent = sorted(c for c in s.cameras if c not in s.ready
+                            and now >= s.heard[c] + self.timing.ready_timeout_s)
+            prepared = [c for c in silent if s.heard[c] > self._started_preparing]
+            if prepared:
+                return self._abort(f"camera {', '.join(silent)} not ready for the session: silent for "
+                                   f"{self.timing.ready_timeout_s} s while preparing (is its node running?)")
+            return self._abort(f"camera {', '.join(silent)} not ready for the session within "
                                f"{self.timing.ready_timeout_s} s (is its node running?)")
         if self.state == "settling":
             pol, pattern = s.current

@@ -45,7 +45,7 @@ def _geometry(rig, name):
 
 @pytest.fixture(scope="module")
 def fixture_shots():
-    """The fixture under full and under each of 60 LEDs, both polarizations, one camera (~40 s to render)."""
+    """The fixture under full and under each of 60 LEDs, both polarizations, one camera (~20 s to render)."""
     nominal = _nominal(60, {"cam0": [0.0, 0.0, 1.0]})
     truth = perturbed_rig(nominal, seed=11)
     believed = SimCamera(W, H, intrinsics=nominal.cameras["cam0"].intrinsics, pose_rows=nominal.cameras["cam0"].pose,
@@ -54,7 +54,8 @@ def fixture_shots():
     sensor = SensorParams(exposure_s=EXPOSURE)
     patterns = ["full"] + [f"led:{k}" for k in range(nominal.n)]
     sim = SimRig("fixture", "cam0", believed, nominal.layout(), patterns, 16, {"name": "fixture"}, sensor, world)
-    shots = {(p, pol): _hdr(sim, i, p, pol, sensor) for pol in ("cross", "parallel") for i, p in enumerate(patterns)}
+    # pattern by pattern: both polarizations of a pattern share one rendering
+    shots = {(p, pol): _hdr(sim, i, p, pol, sensor) for i, p in enumerate(patterns) for pol in ("cross", "parallel")}
     return nominal, truth, shots
 
 

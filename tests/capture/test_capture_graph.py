@@ -185,3 +185,15 @@ def test_roughness_node_answers_result_while_it_computes_and_reports_progress(la
     assert answer["cameras"]["cam0"]["complete"], answer
     assert {"estimate", "write"} & set(stages), stages  # seen while computing
     assert max(latencies) < 0.5, latencies  # the whole computation takes seconds at this size
+
+
+def test_a_camera_that_prepares_longer_than_the_ready_timeout_is_waited_for(launch, tmp_path):
+    """At 1024^2 the simulator renders the session for ~6 s; the lights wait only 3 s for a silent camera, but
+    this one says every 2 s that it is preparing (before, the session aborted with "not ready within")."""
+    la = launch(LAUNCH / "sim_capture.yaml", f"output_dir:={tmp_path / 'maps'}", "resolution:=1024",
+                "lights.ready_timeout_s:=3.0")
+    client = la.wait_ready(60)
+    res = capture(client, maps=False, timeout_s=120)
+    assert res["status"] == "complete", res
+    out = la.output
+    assert "camera.progress" in out and "is preparing" in out, out[-3000:]

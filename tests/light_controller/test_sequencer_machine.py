@@ -90,6 +90,7 @@ EVENTS = {
     "ready_error": sq.Ready("s1", "cam1", False, "no Luxonis OAK device found"),
     "ready_stranger": sq.Ready("s1", "cam9", True),
     "ready_other_session": sq.Ready("s0", "cam0", False, "old"),
+    "preparing_cam1": sq.Ready("s1", "cam1", False, "render 3/10", preparing=True),
     "delivered_cam0": sq.Delivered("s1", "cam0", 0, True),
     "delivered_cam1": sq.Delivered("s1", "cam1", 0, True),
     "delivered_last_cam1": sq.Delivered("s1", "cam1", 1, True),
@@ -129,6 +130,8 @@ TABLE = {
     ("preparing_one_ready", "ready_cam1"): ("showing", ["Show"], None),
     ("preparing", "ready_error"): ("idle", ABORT, "camera cam1 cannot take the session: no Luxonis OAK"),
     ("preparing_one_ready", "ready_error"): ("idle", ABORT, "camera cam1 cannot take the session"),
+    ("preparing", "preparing_cam1"): ("preparing", ["Log"], None),  # still preparing: wait longer for it
+    ("preparing_one_ready", "preparing_cam1"): ("preparing", ["Log"], None),
     ("preparing", "tick_due"): ("idle", ABORT, "camera cam0, cam1 not ready for the session within 10.0 s"),
     ("preparing_one_ready", "tick_due"): ("idle", ABORT, "camera cam1 not ready for the session within 10.0 s"),
     ("showing", "shown"): ("settling", [], None),
@@ -208,6 +211,31 @@ def test_every_event_in_every_state(state, event_name):
         assert m.deadline() is None
     else:
         assert m.deadline() is not None
+
+
+def test_a_camera_that_keeps_saying_it_prepares_is_waited_for_and_a_silent_one_is_not():
+    m = new()  # ready_timeout_s 10
+    feed(m, [sq.Start("s1", STEPS, CAMS), READY[0]])
+    for t in (8.0, 16.0, 24.0):  # cam1 renders its session for 30 s, saying so every 8 s
+        m.handle(sq.Ready("s1", "cam1", False, f"render {t:.0f}/30", preparing=True), t)
+        assert m.state == "preparing" and m.deadline() == t + 10.0
+    acts = m.handle(Tick(), 33.9)
+    assert m.state == "preparing" and acts == []
+    acts = m.handle(sq.Ready("s1", "cam1", True), 33.9)
+    assert m.state == "showing" and [type(a) for a in acts] == [sq.Show]
+
+    m = new()  # cam0 says nothing while cam1 keeps preparing: cam0 aborts the session at 10 s
+    feed(m, [sq.Start("s1", STEPS, CAMS)])
+    m.handle(sq.Ready("s1", "cam1", False, "", preparing=True), 8.0)
+    assert m.deadline() == 10.0
+    (end,) = [a for a in m.handle(Tick(), 10.0) if isinstance(a, sq.PublishEnd)]
+    assert "camera cam0 not ready for the session within 10.0 s" in end.reason
+
+    m = new()  # cam1 prepared for a while, then fell silent
+    feed(m, [sq.Start("s1", STEPS, CAMS), READY[0]])
+    m.handle(sq.Ready("s1", "cam1", False, "", preparing=True), 5.0)
+    (end,) = [a for a in m.handle(Tick(), 15.0) if isinstance(a, sq.PublishEnd)]
+    assert "camera cam1 not ready for the session: silent for 10.0 s while preparing" in end.reason
 
 
 def test_a_complete_session_end_to_end():

@@ -115,10 +115,12 @@ def _sample_positions(positions: np.ndarray, center, radius_deg: float) -> np.nd
 
 
 def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_radius_deg: float = 0.0,
-                     tile_px: int = 4096, lights: Lights | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     tile_px: int = 4096, lights: Lights | None = None,
+                     progress=None) -> tuple[np.ndarray, np.ndarray]:
     """Diffuse (n_e, h, w, 3) and specular (n_e, h, w) radiance under each row of ``emission`` (n_e, n_leds).
 
-    Only LEDs lit in some row are evaluated (an OLAT row costs one LED).
+    Only LEDs lit in some row are evaluated (an OLAT row costs one LED). ``progress("render", pixels_done,
+    pixels)``, if given, is called every few tiles.
     """
     emission = np.atleast_2d(np.asarray(emission, dtype=np.float64))
     if emission.shape[1] != layout.n:
@@ -155,7 +157,9 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
     rho_s, rho_d = scene.specular_albedo.ravel(), scene.diffuse_albedo.reshape(-1, 3)
     ior = scene_ior(scene)
     aniso = bool(np.any(scene.anisotropic))
-    for start in range(0, len(idx), tile_px):
+    for n_tile, start in enumerate(range(0, len(idx), tile_px)):
+        if progress is not None and n_tile % 16 == 0:
+            progress("render", start, len(idx))
         sel = idx[start:start + tile_px]
         if points is None:
             dirs, falloff = samples.reshape(-1, 3), None
@@ -188,6 +192,8 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
         else:
             for ch in range(3):
                 D[:, sel, ch] = (diff @ Ec[ch]).T * rd[None, :, ch]
+    if progress is not None:
+        progress("render", len(idx), len(idx))
     return D.reshape(n_e, h, w, 3), S.reshape(n_e, h, w)
 
 

@@ -86,7 +86,7 @@ class SimRig:
     """One session of one simulated camera."""
 
     def __init__(self, session: str, camera_name: str, camera: SimCamera, layout: Layout, patterns, bit_depth: int,
-                 scene: dict, sensor: SensorParams, truth: SimTruth | None = None):
+                 scene: dict, sensor: SensorParams, truth: SimTruth | None = None, progress=None):
         self.session = session
         self.camera_name = camera_name
         self.camera = camera
@@ -103,12 +103,15 @@ class SimRig:
         if key not in _RENDERED:  # sessions of the same rig render the same: once is enough
             options = {k: v for k, v in scene.items() if k != "name"}
             _RENDERED.clear()  # one rig's renderings at a time (they can be large)
+            if progress is not None:
+                progress("scene", 0, 1)
             sc = make_scene(scene.get("name", "orange"), render_cam, **options)
             if len(self.program.patterns) * sc.mask.size > LAZY_ABOVE:
                 _RENDERED[key] = (sc, None, None)  # rendered photograph by photograph
             else:
                 _RENDERED[key] = (sc, *render_emissions(sc, self.world, self.emission,
-                                                       led_radius_deg=sensor.led_radius_deg, lights=self.lights))
+                                                       led_radius_deg=sensor.led_radius_deg, lights=self.lights,
+                                                       progress=progress))
         self.scene, self.D, self.S = _RENDERED[key]
         self.supersample = self.scene.mask.shape[0] // render_cam.height  # a scene may shade per pixel
         spec = truth.specular_leak if truth is not None and truth.specular_leak is not None else sensor.specular_leak
@@ -135,11 +138,14 @@ class SimRig:
         i = self.program.index(pattern)
         if self.D is not None and (levels is None or np.array_equal(levels, self.program.levels[i])):
             D, S = self.D[i], self.S[i]
-        else:
-            emission = self.emission[i:i + 1] if levels is None else self._emission(levels)
-            Ds, Ss = render_emissions(self.scene, self.world, emission, led_radius_deg=self.sensor.led_radius_deg,
-                                      lights=self.lights)
-            D, S = Ds[0], Ss[0]
+        else:  # rendered when taken; the last rendering is kept: its other polarization needs no new one
+            key = (i, None if levels is None else np.asarray(levels).tobytes())
+            if getattr(self, "_last_rendered", None) is None or self._last_rendered[0] != key:
+                emission = self.emission[i:i + 1] if levels is None else self._emission(levels)
+                Ds, Ss = render_emissions(self.scene, self.world, emission,
+                                          led_radius_deg=self.sensor.led_radius_deg, lights=self.lights)
+                self._last_rendered = (key, Ds[0], Ss[0])
+            D, S = self._last_rendered[1:]
         out = combine_polarization(D, S, polarization, specular_leak=self.leaks[0], diffuse_leak=self.leaks[1])
         s = self.supersample
         if s > 1:  # the sensor integrates the rays of each pixel
