@@ -339,7 +339,7 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
                                     linearity=frame_linearity))
             out.files.append(fname)
             if progress:
-                progress(i + 1, len(frame_docs))
+                progress("read", i + 1, len(frame_docs))
     except DocumentError as exc:
         raise ManifestError(str(exc)) from None
     missing = [f"{p}/{pol}" for p in patterns for pol in ("cross", "parallel") if (p, pol) not in seen]
@@ -391,7 +391,7 @@ def export_session(recording, session: str, out: Path, *, camera: str | None = N
         elif camera is None or msg.camera == camera:
             frames.setdefault(msg.camera, {})[(msg.pattern, msg.polarization)] = msg  # a retried step: the later
         if progress:
-            progress(i + 1, len(msgs))
+            progress("export", i + 1, len(msgs))
     if start is None:
         known = sorted({s for s in rec.metadata if s.startswith("session:")})
         raise ValueError(f"session {session!r} has no SessionStart in {rec.files[0]} (sessions: "
@@ -497,5 +497,5 @@ def process_folder(folder: Path, out_root: Path | None, *, workers: int | None =
                               "rig": rig.describe() if rig is not None else {}},
                        distortion=distortion, decode_layout=rig.layout() if rig is not None else None,
                        channel_balance=rig.channel_balance() if rig is not None else None, emission=cap.emission)
-    result, sidecar = process(info, frames, out_root=out_root, workers=workers)
+    result, sidecar = process(info, frames, out_root=out_root, workers=workers, progress=progress)
     return result, sidecar, cap

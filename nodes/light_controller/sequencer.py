@@ -280,9 +280,10 @@ class Sequencer:
         if ev.preparing:
             if ev.camera in s.ready:
                 return []
+            first = s.heard[ev.camera] <= self._started_preparing  # the camera logs its own progress after that
             s.heard[ev.camera] = now
             self._due = min(s.heard[c] for c in s.cameras if c not in s.ready) + self.timing.ready_timeout_s
-            return [Log("info", "lights.camera_preparing", f"session {s.id}: camera {ev.camera} is preparing"
+            return [Log("info" if first else "debug", "lights.camera_preparing", f"session {s.id}: camera {ev.camera} is preparing"
                         + (f" ({ev.detail})" if ev.detail else ""), {"session": s.id, "camera": ev.camera})]
         if not ev.ok:
             return self._abort(f"camera {ev.camera} cannot take the session: {ev.detail}")

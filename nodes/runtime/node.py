@@ -147,8 +147,13 @@ class Logger:
 
 
 def _fmt(v) -> str:
-    s = str(v)
-    return repr(s) if " " in s else s
+    """A field value as logfmt writes it: a plain word bare, anything else as JSON (quoted strings, lists
+    and objects), never a Python repr."""
+    if isinstance(v, str) and v and not any(c.isspace() or c in '"=\\' for c in v):
+        return v
+    if isinstance(v, (tuple, set, frozenset)):
+        v = list(v)
+    return json.dumps(v, default=str, separators=(",", ":"), ensure_ascii=False)
 
 
 class Timer:

@@ -312,3 +312,29 @@ def test_a_missing_photograph_is_named_not_a_traceback(processed):
         assert out.returncode == 2 and "missing.exr: cannot read image" in out.stderr, out.stderr
         assert "Traceback" not in out.stderr
     assert cli("--version").stdout.startswith("lightstage ")
+
+
+def test_processing_reports_its_stages_in_order_and_bars_draw_them(small, tmp_path):
+    """`process` shows progress: the photographs read, the table, the estimate's tiles and the maps written,
+    each stage from 0 or 1 up to its total (the numbers the terminal bars and the nodes' events show)."""
+    import io
+
+    from lightstage.tools.capture_folder import process_folder
+    from lightstage.tools.progress import StageBars
+    heard = []
+    process_folder(small, tmp_path / "maps", progress=lambda *a: heard.append(a))
+    stages = list(dict.fromkeys(stage for stage, _, _ in heard))
+    assert stages == ["read", "table", "estimate", "write"], stages
+    for stage in stages:
+        seen = [(d, t) for s, d, t in heard if s == stage]
+        assert seen[-1][0] == seen[-1][1] and all(0 <= d <= t for d, t in seen), (stage, seen)
+    out = io.StringIO()
+    with StageBars("process", stream=out, enabled=True) as bars:
+        for args in heard:
+            bars(*args)
+    drawn = out.getvalue()
+    assert all(f"process {s}" in drawn for s in stages) and "100%" in drawn
+    quiet = io.StringIO()
+    with StageBars("process", stream=quiet) as bars:  # not a terminal: nothing drawn
+        bars("read", 1, 2)
+    assert quiet.getvalue() == ""

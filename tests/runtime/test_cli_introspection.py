@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -51,6 +52,19 @@ def test_introspection_verbs(launch):
     info = json.loads(cli("topic", "info", "frames", "--json"))
     assert info["subscribers"][0]["node"] == "sink" and info["subscribers"][0]["mode"] == "reliable"
 
+    # ros2 node info: ports, topics, modes, parameters as given or defaulted
+    text = cli("node", "info", "sink")
+    assert text.startswith("sink  (counting_sink)") and "state: running  ready=True" in text
+    assert "frames" in text.split("subscribes:")[1] and "(reliable)" in text
+    node = json.loads(cli("node", "info", "src", "--json"))
+    assert node["publications"]["frames"] == "frames" and node["params"]["width"] == 64
+    assert node["params"]["rate_hz"] == 50.0
+    # the launcher's own lines are timestamped records like the nodes'; field values are JSON, not reprs
+    out = la.output
+    assert re.search(r"^\d\d:\d\d:\d\d\.\d{3} INFO    \[launch\] launch\.ready: graph ready", out, re.M), out
+    start = next(line for line in out.splitlines() if "[src] node.start" in line)
+    assert 'publishes=["src/log","src/stats","frames"]' in start and "['" not in start, start
+
 
 def test_topic_errors_are_clear(launch):
     la = launch(GRAPH)
@@ -58,6 +72,29 @@ def test_topic_errors_are_clear(launch):
     proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "topic", "info", "nope"], cwd=ROOT,
                           capture_output=True, text=True, timeout=30)
     assert proc.returncode == 1 and "no topic 'nope' in this graph" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "node", "info", "nope"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 1 and "no node 'nope' in the graph (nodes: sink, src)" in proc.stderr
+
+
+def test_json_log_lines(launch):
+    """LIGHTSTAGE_LOG_FORMAT=json: one JSON object per line, from the nodes and the launcher alike."""
+    la = launch(GRAPH, env={"LIGHTSTAGE_LOG_FORMAT": "json"})
+    la.wait_ready()
+    assert la.stop()[0] == 0
+    records = [json.loads(line) for line in la.output.splitlines() if line.startswith("{")]
+    events = {(r["node"], r["event"]) for r in records}
+    assert {("launch", "launch.ready"), ("src", "node.start"), ("launch", "launch.stopped")} <= events, events
+    assert all({"t", "level", "node", "event", "text"} <= set(r) for r in records)
+    start = next(r for r in records if r["event"] == "node.start" and r["node"] == "src")
+    assert start["publishes"] == ["src/log", "src/stats", "frames"]  # a list, not a string
+
+
+def test_launch_show_args():
+    proc = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "launch", "replay", "--show-args"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    assert "bag:=str  (required)" in proc.stdout and "rate:=float  (default: 0.0)" in proc.stdout
 
 
 def test_no_graph_running(run_dir):

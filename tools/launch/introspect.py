@@ -160,7 +160,9 @@ class Introspection:
                         "exit_codes": np_.exit_codes, "required": gn.decl.required,
                         "respawn": gn.decl.respawn.enabled, "publishes": sorted(gn.pubs.values()),
                         "subscribes": sorted({t for ts, _ in gn.subs.values() for t in ts}),
-                        "endpoints": gn.wiring.bind, "stats": np_.last_stats})
+                        "endpoints": gn.wiring.bind, "stats": np_.last_stats, "params": gn.params,
+                        "publications": dict(gn.pubs),
+                        "subscriptions": {port: {"topics": ts, "mode": mode} for port, (ts, mode) in gn.subs.items()}})
         return out
 
     def _q_topics(self, args, reply) -> list:

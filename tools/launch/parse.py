@@ -237,6 +237,35 @@ def load(path: str | os.PathLike, overrides: list[str] | None = None) -> LaunchD
     return desc
 
 
+def declared_args(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """The arguments a launch file declares, in file order: ``name``, ``type``, ``help``, ``default`` (absent:
+    the argument is required) and ``choices`` if given; LaunchError if the file or its ``args`` are malformed.
+    Nothing else of the file is checked (``launch --show-args`` works without the required values)."""
+    path = Path(path).resolve()
+    problems: list[str] = []
+    ctx = _Ctx(path, problems)
+    try:
+        root = compose(path.read_text(), str(path))
+    except OSError as exc:
+        raise LaunchError([f"{path}: cannot read launch file: {exc.strerror}"]) from None
+    except DocumentError as exc:
+        raise LaunchError([str(exc)]) from None
+    top_map = _mapping(ctx, root, "launch file") if root is not None else None
+    out = []
+    entry = (top_map or {}).get("args")
+    for name, (_, spec_node) in ((_mapping(ctx, entry[1], "args") or {}) if entry else {}).items():
+        sm = _mapping(ctx, spec_node, f"arg {name!r}") or {}
+        arg = {"name": name, "type": _to_python(sm["type"][1]) if "type" in sm else "str",
+               "help": _to_python(sm["help"][1]) if "help" in sm else ""}
+        for key in ("default", "choices"):
+            if key in sm:
+                arg[key] = _to_python(sm[key][1])
+        out.append(arg)
+    if problems:
+        raise LaunchError(problems)
+    return out
+
+
 def _load_file(path: Path, arg_values: dict, problems: list[str], files: list[str], stack: list[Path],
                top: bool) -> LaunchDescription | None:
     path = path.resolve()

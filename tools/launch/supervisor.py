@@ -33,6 +33,7 @@ import zmq
 from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
                               NodeHello, NodeReady, PeerRestarted, Reconnect, decode_control, encode_control, plain)
 from lightstage.messages.wire import DecodeError, new_pub_id
+from lightstage.nodes.runtime.node import Logger
 from .graph import Graph, GraphNode, new_endpoints
 from .registry import write_entry
 
@@ -42,8 +43,11 @@ EXIT_BIND_FAILED = 75  # a node that could not bind its endpoint (nodes/runtime/
 MAX_REBINDS = 5
 
 
-def say(text: str) -> None:
-    print(f"[launch] {text}", file=sys.stderr, flush=True)
+LOG = Logger("launch", "debug")  # the nodes' line format (and LIGHTSTAGE_LOG_FORMAT=json), for the launcher
+
+
+def say(event: str, text: str, level: str = "info", **fields) -> None:
+    LOG.log(level, f"launch.{event}", text, **fields)
 
 
 def how_it_ended(code: int) -> str:
@@ -168,7 +172,7 @@ class Supervisor:
         self.write_registry()
         for np_ in self.procs.values():
             self._spawn(np_)
-        say(f"graph {self.graph.graph_id}: started {len(self.procs)} nodes from {self.graph.description.file}")
+        say("started", f"graph {self.graph.graph_id}: started {len(self.procs)} nodes from {self.graph.description.file}")
 
     # ------------------------------------------------------------ loop
 
@@ -221,14 +225,15 @@ class Supervisor:
                     delay = min(MAX_BACKOFF_S, decl.respawn.backoff_s * (2 ** np_.restarts))
                     np_.state = "pending"
                     np_.next_start = now + delay
-                    say(f"node {np_.name} died ({how}); respawn {np_.restarts + 1}/"
-                        f"{decl.respawn.max_restarts} in {delay:.2f} s")
+                    say("respawn", f"node {np_.name} died ({how}); respawn {np_.restarts + 1}/"
+                        f"{decl.respawn.max_restarts} in {delay:.2f} s", "warning", node=np_.name)
                     continue
                 np_.state = "exited" if code == 0 else "failed"
                 if decl.respawn.enabled:
-                    say(f"node {np_.name} died ({how}) after {np_.restarts} restarts; not restarting again")
+                    say("gave_up", f"node {np_.name} died ({how}) after {np_.restarts} restarts; not restarting again",
+                        "error", node=np_.name)
                 else:
-                    say(f"node {np_.name} exited ({how})")
+                    say("exited", f"node {np_.name} exited ({how})", "info" if code == 0 else "warning", node=np_.name)
                 if decl.required:
                     self.request_stop(f"required node {np_.name} exited ({how})", code=0 if code == 0 else 1)
                     return
@@ -277,12 +282,13 @@ class Supervisor:
                 np_.ready = False
             elif isinstance(msg, BindFailed):
                 np_.rebind = True
-                say(f"node {np_.name} cannot bind {msg.endpoint} ({msg.error}); moving it to a new endpoint")
+                say("rebind", f"node {np_.name} cannot bind {msg.endpoint} ({msg.error}); moving it to a new endpoint",
+                    "warning", node=np_.name)
 
     def _refuse(self, why: str) -> None:
         self.control_errors += 1
         if self.control_errors <= 5 or self.control_errors % 100 == 0:
-            say(f"refused: {why} ({self.control_errors} refused so far)")
+            say("refused", f"refused: {why} ({self.control_errors} refused so far)", "warning")
 
     def _node_ready(self, np_: NodeProcess) -> None:
         np_.ready = True
@@ -300,7 +306,7 @@ class Supervisor:
             self.write_registry()
             for p in self.procs.values():
                 self._send_control(p, GraphReady())
-            say(f"graph ready: {len(self.procs)} nodes, query endpoint {self.graph.query}")
+            say("ready", f"graph ready: {len(self.procs)} nodes, query endpoint {self.graph.query}")
 
     def _broadcast(self, msg, but: str = "") -> None:
         for p in self.procs.values():
@@ -329,7 +335,7 @@ class Supervisor:
                 other.wiring_path.write_text(other.gn.wiring.to_json())  # for its own respawns
                 self._send_control(other, Reconnect(publisher=np_.name, old=old, endpoints=new))
         self.introspection.reconnect(old, new)
-        say(f"node {np_.name}: new endpoints {new['reliable']}, {new['lossy']}")
+        say("moved", f"node {np_.name}: new endpoints {new['reliable']}, {new['lossy']}")
         self._spawn(np_)
 
     def _send_control(self, np_: NodeProcess, msg) -> bool:
@@ -369,7 +375,7 @@ class Supervisor:
     # ------------------------------------------------------------ shutdown
 
     def _shutdown(self) -> None:
-        say(f"stopping graph {self.graph.graph_id}: {self.stop_reason}")
+        say("stopping", f"stopping graph {self.graph.graph_id}: {self.stop_reason}")
         running = [p for p in self.procs.values() if p.proc is not None and p.proc.poll() is None]
         for stage, (sig, wait_s) in enumerate(ESCALATION):
             if stage < min(self._signals, 2):
@@ -390,13 +396,13 @@ class Supervisor:
                 time.sleep(0.02)
             left = [p.name for p in running if p.proc.poll() is None]
             if left and sig != signal.SIGKILL:
-                say(f"{', '.join(left)} still running after {sig.name}; escalating")
+                say("escalate", f"{', '.join(left)} still running after {sig.name}; escalating")
         for p in self.procs.values():
             if p.proc is not None:
                 try:
                     p.proc.wait(timeout=1.0)
                 except subprocess.TimeoutExpired:
-                    say(f"node {p.name} (pid {p.proc.pid}) would not die")
+                    say("stuck", f"node {p.name} (pid {p.proc.pid}) would not die", "error")
                 try:
                     os.killpg(p.proc.pid, signal.SIGKILL)  # stragglers of its group, if any
                 except (ProcessLookupError, PermissionError):
@@ -405,4 +411,4 @@ class Supervisor:
         self.introspection.close()
         self.zctx.term()
         shutil.rmtree(self.graph.run_dir, ignore_errors=True)
-        say(f"graph {self.graph.graph_id} stopped")
+        say("stopped", f"graph {self.graph.graph_id} stopped")

@@ -59,13 +59,8 @@ def register(sub) -> None:
     ep.set_defaults(func=run_export)
 
 
-def progress(done: int, total: int | None, what: str) -> None:
-    if sys.stderr.isatty():
-        pct = f" {100 * done / total:5.1f} %" if total else ""
-        print(f"\r{what}: {done}{pct}", end="", file=sys.stderr, flush=True)
-
-
-def summarize(path) -> dict:
+def summarize(path, progress=None) -> dict:
+    """What a recording holds (``bag info``); ``progress("read", messages, None)`` every 200 messages."""
     from lightstage.messages.recording import RecordingError, open_recording
     from lightstage.messages.wire import DecodeError, decode
 
@@ -96,10 +91,8 @@ def summarize(path) -> dict:
                 s.update(pattern_set=msg.pattern_set, cameras=msg.cameras, layout_hash=msg.layout_hash)
             else:
                 s.update(status=msg.status, frames=f"{msg.frames_received}/{msg.frames_expected}")
-        if n % 200 == 0:
-            progress(n, None, "reading")
-    if sys.stderr.isatty() and n >= 200:
-        print(file=sys.stderr)
+        if progress is not None and n % 200 == 0:
+            progress("read", n, None)
     stats = rec.metadata.get("recorder_stats", {})
     drops = {}
     if "topics" in stats:
@@ -117,8 +110,10 @@ def summarize(path) -> dict:
 
 def run_info(args) -> int:
     from lightstage.messages.recording import RecordingError
+    from lightstage.tools.progress import StageBars
     try:
-        info = summarize(args.file)
+        with StageBars("bag info", unit="msg") as bars:
+            info = summarize(args.file, progress=bars)
     except RecordingError as exc:
         return fail(str(exc))
     damaged = bool(info["damage"] or info["bad_messages"])
@@ -205,12 +200,12 @@ def run_recover(args) -> int:
 def run_export(args) -> int:
     from lightstage.messages.recording import RecordingError
     from lightstage.tools.capture_folder import export_session
+    from lightstage.tools.progress import StageBars
     try:
-        written = export_session(args.file, args.session, Path(args.out), camera=args.camera, fmt=args.format,
-                                 progress=lambda i, n: progress(i, n, "exporting"), skip_damaged=args.skip_damaged)
+        with StageBars("bag", unit="msg") as bars:
+            written = export_session(args.file, args.session, Path(args.out), camera=args.camera, fmt=args.format,
+                                     progress=bars, skip_damaged=args.skip_damaged)
     except (RecordingError, ValueError) as exc:
         return fail(str(exc))
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
     print(json.dumps({"session": args.session, "folders": [str(w) for w in written]}))
     return 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import threading
 import time
@@ -20,6 +21,8 @@ def register(sub) -> None:
     p.add_argument("file", help="launch file (path, or a name in the project's launch/ folder)")
     p.add_argument("overrides", nargs="*", metavar="name:=value")
     p.add_argument("--check", action="store_true", help="check and print the graph, start nothing")
+    p.add_argument("--show-args", action="store_true", help="print the arguments the launch file declares "
+                   "(name, type, default, help), start nothing")
     p.add_argument("--id", help="graph id (default: random); tools find the graph by it")
     p.add_argument("--attach", metavar="GRAPH", help="subscribe to the topics of this running graph too (its id; "
                    "'-' for the only one running)")
@@ -27,6 +30,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    if args.show_args:
+        return show_args(resolve_launch_file(args.file))
     try:
         attach = attached_graph(args.attach) if args.attach else None
     except GraphError as exc:
@@ -46,6 +51,24 @@ def run(args) -> int:
                        for t, i in graph.topics.items()}})
         return 0
     return run_graph(graph, args.id)
+
+
+def show_args(path) -> int:
+    """``ros2 launch --show-args``: each argument, its type, its default (or that it is required), its help."""
+    from lightstage.tools.launch.parse import declared_args
+    try:
+        declared = declared_args(path)
+    except LaunchError as exc:
+        for problem in exc.problems:
+            print(f"error: {problem}", file=sys.stderr)
+        return 2
+    if not declared:
+        print(f"{path.name} declares no arguments")
+    for a in declared:
+        default = f"default: {json.dumps(a['default'])}" if "default" in a else "required"
+        choices = f", one of {', '.join(map(str, a['choices']))}" if "choices" in a else ""
+        print(f"{a['name']}:={a['type']}  ({default}{choices})\n    {a['help']}".rstrip())
+    return 0
 
 
 def attached_graph(graph_id: str):

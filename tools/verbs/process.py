@@ -23,24 +23,18 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from lightstage.tools.capture_folder import ManifestError, process_folder
+    from lightstage.tools.progress import StageBars
 
     folder = Path(args.folder)
     out = Path(args.out) if args.out else folder / "maps"
 
-    def progress(i, n):
-        if sys.stderr.isatty():
-            print(f"\rreading {i}/{n} photographs", end="", file=sys.stderr, flush=True)
-
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, StageBars("process") as bars:
         warnings.simplefilter("always")
-        try:
-            result, sidecar, cap = process_folder(folder, out, workers=args.workers or None, progress=progress)
+        try:  # stages: read (photographs), table, estimate (tiles), write (maps)
+            result, sidecar, cap = process_folder(folder, out, workers=args.workers or None, progress=bars)
         except (ManifestError, ValueError) as exc:
-            if sys.stderr.isatty():
-                print(file=sys.stderr)
+            bars.close()
             return fail(str(exc), 2)
-    if sys.stderr.isatty():
-        print(file=sys.stderr)
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     sat = sum(cap.saturated_pixels.values())
