@@ -14,6 +14,7 @@ message             direction   meaning
 ==================  ==========  ==================================================
 ``NodeHello``       node ->     I am up: name, pid, the token of my wiring, endpoints
 ``NodeReady``       node ->     every subscriber wired to my topics has joined
+``NodeHealth``      node ->     whether I can do my job (a camera without its device cannot), why
 ``GraphReady``      -> node     every node is ready (on_graph_ready runs)
 ``NodeCommand``     -> node     run a command (``lightstage capture`` ...), id'd
 ``CommandReply``    node ->     the command's result or error, same id
@@ -69,6 +70,21 @@ class NodeReady(Message):
 
     name: str
     token: str
+
+
+@register(registry="control")
+@dataclass
+class NodeHealth(Message):
+    """Whether the node can do its job (``ok``), and why not (``detail``): a camera node whose device is not
+    there runs, is wired and answers commands (ready), but takes no photograph. Sent when it changes."""
+
+    SCHEMA = "NodeHealth"
+    VERSION = 1
+
+    name: str
+    token: str
+    ok: bool
+    detail: str
 
 
 @register(registry="control")
@@ -212,7 +228,7 @@ class QueryReply(Message):
 
 
 #: What each side may receive.
-TO_LAUNCHER = (NodeHello, NodeReady, CommandReply, NodeBye, BindFailed)
+TO_LAUNCHER = (NodeHello, NodeReady, NodeHealth, CommandReply, NodeBye, BindFailed)
 TO_NODE = (GraphReady, NodeCommand, NodeShutdown, Reconnect, Admit, PeerRestarted)
 
 

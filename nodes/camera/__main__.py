@@ -41,6 +41,7 @@ from lightstage.nodes.runtime import NodeLogic, main
 from .backends import BACKENDS, CameraUnavailable, CaptureFailed, Shot
 from .exposure import next_exposure
 from .linearity import assess
+from .native_log import native_output
 from .response import ResponseCurve, ResponseError
 from .spec import SPEC
 
@@ -78,6 +79,7 @@ class CameraNode(NodeLogic):
         self.response = None
         if self.error:
             self.ctx.log.error("camera.unavailable", self.error)
+            self.ctx.set_health(False, self.error)
             return
         if self.params["response_curve"]:
             try:
@@ -85,6 +87,7 @@ class CameraNode(NodeLogic):
             except ResponseError as exc:
                 self.error = f"response curve: {exc}"
                 self.ctx.log.error("camera.unavailable", self.error)
+                self.ctx.set_health(False, self.error)
                 return
         self._open()
 
@@ -105,19 +108,25 @@ class CameraNode(NodeLogic):
             return False
         t0 = time.monotonic()
         try:
-            info = self.backend.open()
+            with native_output(self._native_line, self.backend.name):  # depthai/pylon print on fds 1, 2
+                info = self.backend.open()
         except CameraUnavailable as exc:
             self.available, self.error = False, str(exc)
             self.ctx.log.error("camera.unavailable", f"{exc} ({time.monotonic() - t0:.1f} s)",
                                backend=self.backend.name)
+            self.ctx.set_health(False, self.error)
             return False
         self.available, self.error = True, ""
+        self.ctx.set_health(True)
         self.K, self.pose = self.backend.geometry()  # the open camera may say its image size
         self.ctx.log.info("camera.ready", f"{self.backend.name} camera open", **{k: str(v) for k, v in info.items()})
         if self.params["backend"] == "depthai" and self.params["depthai_output"] == "isp" and self.response is None:
             self.ctx.log.warning("camera.nonlinear", "depthai_output: isp publishes the OAK's tone-mapped 8-bit "
                                  "output: its maps are flagged nonlinear (use raw, or give a response_curve)")
         return True
+
+    def _native_line(self, level: str, source: str, text: str) -> None:
+        self.ctx.log.log(level, "camera.native", text, library=source)
 
     def on_message(self, port, msg, meta):
         if isinstance(msg, SessionStart):

@@ -32,6 +32,7 @@ class MockContext(Context):
         self._seq: dict[str, int] = {}
         self._pub_id = new_pub_id()
         self.stopped: str | None = None
+        self.health = (True, "")
         self.roundtrip = roundtrip  # encode+decode every publish, as the wire would
 
     def _sink(self, level, event, text, fields):
@@ -77,6 +78,9 @@ class MockContext(Context):
 
     def monotonic(self) -> float:
         return self._clock
+
+    def set_health(self, ok: bool, detail: str = "") -> None:
+        self.health = (ok, detail)
 
     def run_in_background(self, job, done) -> None:
         """Runs the job at once (tests see its outcome synchronously)."""

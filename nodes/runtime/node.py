@@ -39,8 +39,9 @@ from typing import Any, Callable
 
 import zmq
 
-from lightstage.messages.control import (TO_NODE, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand, NodeHello,
-                              NodeReady, NodeShutdown, PeerRestarted, Reconnect, decode_control, encode_control, plain)
+from lightstage.messages.control import (TO_NODE, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
+                                        NodeHealth, NodeHello, NodeReady, NodeShutdown, PeerRestarted, Reconnect,
+                                        decode_control, encode_control, plain)
 from lightstage.messages.types import Log, Stats
 from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
 from .spec import NodeSpec, ParamError, resolve_topic
@@ -185,6 +186,10 @@ class Context:
         """Run ``job()`` off the main thread (one job at a time, in order); then ``done(result, error)`` in it."""
         raise NotImplementedError
 
+    def set_health(self, ok: bool, detail: str = "") -> None:
+        """Say whether the node can do its job (a camera without its device cannot); the launcher shows it."""
+        raise NotImplementedError
+
     def now_ns(self) -> int:
         return time.time_ns()
 
@@ -230,6 +235,7 @@ class NodeRunner(Context):
         os.set_blocking(self._wake_w, False)
         self._jobs: queue.SimpleQueue | None = None  # started with the first background job
         self._finished: queue.SimpleQueue = queue.SimpleQueue()
+        self._health = (True, "")
         self._launcher_pid = int(os.environ.get("LIGHTSTAGE_LAUNCHER_PID", "0") or 0)
         self._ports: dict[str, PubWiring] = {p.port: p for p in wiring.publications}
         self.logic = logic_cls(self, self.params)
@@ -271,6 +277,12 @@ class NodeRunner(Context):
         t = Timer(time.monotonic() + period_s, fn, period_s)
         heapq.heappush(self._timers, (t.due, next(self._tick), t))
         return t
+
+    def set_health(self, ok: bool, detail: str = "") -> None:
+        if self._health != (ok, detail):
+            self._health = (ok, detail)
+            if self.control is not None:  # before setup, sent with the hello
+                self._control_send(NodeHealth(name=self.name, token=self.wiring.token, ok=ok, detail=detail))
 
     def run_in_background(self, job, done) -> None:
         if self._jobs is None:
@@ -365,6 +377,9 @@ class NodeRunner(Context):
                                           tracker=self.tracker, user=self.wiring.user, key=self.wiring.key))
         self._control_send(NodeHello(name=self.name, pid=os.getpid(), token=self.wiring.token,
                                      endpoints=dict(self.publisher.endpoints)))
+        if self._health != (True, ""):
+            self._control_send(NodeHealth(name=self.name, token=self.wiring.token, ok=self._health[0],
+                                          detail=self._health[1]))
 
     def _control_send(self, msg: Message) -> None:
         """One control message to the launcher (``messages/control.py``), never blocking."""

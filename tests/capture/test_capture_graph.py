@@ -1,5 +1,6 @@
 """The capture graph across real processes: equality with the library, three cameras, backend swaps."""
 
+import re
 import time
 
 import numpy as np
@@ -118,6 +119,16 @@ def test_depthai_without_a_device_fails_fast_and_clearly(launch, tmp_path):
     assert res["status"] == "aborted" and "no Luxonis OAK device found" in res["reason"]
     nodes = {n["name"]: n for n in client.request("nodes")}
     assert nodes["cam0"]["state"] == "running"  # the node keeps running and keeps saying why
+    # ...and says it cannot work: not "graph ready: 4 nodes" with a camera that is ready=True and nothing else
+    assert nodes["cam0"]["healthy"] is False and "no Luxonis OAK device found" in nodes["cam0"]["health"]
+    assert all(n["healthy"] for name, n in nodes.items() if name != "cam0")
+    out = la.output
+    assert re.search(r"WARNING \[launch\] launch\.ready: graph ready: 4 nodes.*; not able to work: cam0 \(no "
+                     r"Luxonis OAK device found", out), out
+    # depthai's own stderr lines come through the node's log, as records
+    native = [line for line in out.splitlines() if "[depthai]" in line]
+    assert not [line for line in native if not re.match(r"^\d\d:\d\d:\d\d\.\d{3} ", line)], native
+    assert re.search(r"WARNING \[cam0\] camera\.native: USB protocol not available.*library=depthai", out), out
 
 
 def test_auto_start_at_launch(launch, tmp_path):

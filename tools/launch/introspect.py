@@ -156,6 +156,7 @@ class Introspection:
         for name, np_ in sorted(self.sup.procs.items()):
             gn = np_.gn
             out.append({"name": name, "type": gn.spec.type, "state": np_.state, "ready": np_.ready,
+                        "healthy": np_.health[0], "health": np_.health[1],
                         "pid": np_.proc.pid if np_.proc else None, "restarts": np_.restarts,
                         "exit_codes": np_.exit_codes, "required": gn.decl.required,
                         "respawn": gn.decl.respawn.enabled, "publishes": sorted(gn.pubs.values()),

@@ -31,7 +31,7 @@ from pathlib import Path
 import zmq
 
 from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
-                              NodeHello, NodeReady, PeerRestarted, Reconnect, decode_control, encode_control, plain)
+                              NodeHealth, NodeHello, NodeReady, PeerRestarted, Reconnect, decode_control, encode_control, plain)
 from lightstage.messages.wire import DecodeError, new_pub_id
 from lightstage.nodes.runtime.node import Logger
 from .graph import Graph, GraphNode, new_endpoints
@@ -71,6 +71,7 @@ class NodeProcess:
     rebinds: int = 0  # restarts on a new endpoint after a BindFailed
     rebind: bool = False  # it said BindFailed: restart it on a new endpoint
     restart_pending: str = ""  # how it ended, to tell the others once the new process is ready
+    health: tuple[bool, str] = (True, "")  # what its NodeHealth said: can it do its job, and why not
 
     @property
     def name(self) -> str:
@@ -135,6 +136,7 @@ class Supervisor:
         np_.proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
         np_.state = "running"
         np_.ready = False
+        np_.health = (True, "")  # a new process says its own
         np_.identity = None
         np_.started_at = time.monotonic()
 
@@ -271,6 +273,12 @@ class Supervisor:
                 continue
             if isinstance(msg, NodeReady):
                 self._node_ready(np_)
+            elif isinstance(msg, NodeHealth):
+                if (msg.ok, msg.detail) != np_.health:
+                    np_.health = (msg.ok, msg.detail)
+                    say("health", f"node {np_.name} " + ("can work again" if msg.ok else
+                                                         f"cannot do its job: {msg.detail}"),
+                        "info" if msg.ok else "warning", node=np_.name)
             elif isinstance(msg, CommandReply):
                 pending = self.pending_commands.get(msg.id)
                 if pending is None or pending.node != np_.name:
@@ -306,7 +314,10 @@ class Supervisor:
             self.write_registry()
             for p in self.procs.values():
                 self._send_control(p, GraphReady())
-            say("ready", f"graph ready: {len(self.procs)} nodes, query endpoint {self.graph.query}")
+            unhealthy = {n: p.health[1] for n, p in sorted(self.procs.items()) if not p.health[0]}
+            say("ready", f"graph ready: {len(self.procs)} nodes, query endpoint {self.graph.query}"
+                + (f"; not able to work: " + "; ".join(f"{n} ({why})" for n, why in unhealthy.items())
+                   if unhealthy else ""), "warning" if unhealthy else "info")
 
     def _broadcast(self, msg, but: str = "") -> None:
         for p in self.procs.values():

@@ -34,7 +34,8 @@ def run_list(args) -> int:
     for n in nodes:
         flags = ",".join(f for f, on in (("required", n["required"]), ("respawn", n["respawn"])) if on)
         print(f"{n['name']:24s} {n['type']:18s} {n['state']:8s} pid={n['pid']} ready={n['ready']} "
-              f"restarts={n['restarts']}" + (f" [{flags}]" if flags else ""))
+              f"restarts={n['restarts']}" + (f" [{flags}]" if flags else "")
+              + ("" if n["healthy"] else f"  NOT WORKING: {n['health']}"))
     return 0
 
 
@@ -53,6 +54,7 @@ def run_info(args) -> int:
     print(f"{n['name']}  ({n['type']})")
     print(f"  state: {n['state']}  ready={n['ready']}  pid={n['pid']}  restarts={n['restarts']}"
           + (f"  exit codes {n['exit_codes']}" if n["exit_codes"] else ""))
+    print(f"  health: {'ok' if n['healthy'] else 'NOT WORKING: ' + n['health']}")
     print("  publishes:")
     for port, topic in sorted(n["publications"].items()):
         print(f"    {port:16s} {topic}")
