@@ -459,7 +459,8 @@ def write_folder(folder: Path, shots, *, session: str, camera: str, layout: dict
     return folder
 
 
-def process_folder(folder: Path, out_root: Path | None, *, workers: int | None = None, progress=None):
+def process_folder(folder: Path, out_root: Path | None, *, workers: int | None = None, progress=None,
+                   write_textures: bool = False):
     """A capture folder through the roughness node's own path: separation, then the pipeline.
 
     Returns (MapsResult, sidecar, CaptureFolder).
@@ -497,5 +498,6 @@ def process_folder(folder: Path, out_root: Path | None, *, workers: int | None =
                               "rig": rig.describe() if rig is not None else {}},
                        distortion=distortion, decode_layout=rig.layout() if rig is not None else None,
                        channel_balance=rig.channel_balance() if rig is not None else None, emission=cap.emission)
-    result, sidecar = process(info, frames, out_root=out_root, workers=workers, progress=progress)
+    result, sidecar = process(info, frames, out_root=out_root, workers=workers, progress=progress,
+                              write_textures=write_textures)
     return result, sidecar, cap

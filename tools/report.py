@@ -159,7 +159,7 @@ def _plots(a: dict) -> list[tuple[str, object]]:
         figs.append(("normal error histogram", fig))
     if t is not None and "beckmann_m" in a["maps"]:
         fig, ax = plt.subplots(figsize=PLOT_SIZE_IN)
-        sel = t.mask & np.isfinite(a["maps"]["beckmann_m"])
+        sel = t.mask & a["valid"] & (a["maps"]["beckmann_m"] > 0)  # unmeasured pixels hold 0 in the files
         rng = np.random.default_rng(0)
         idx = np.flatnonzero(sel.ravel())
         idx = rng.choice(idx, min(len(idx), 20000), replace=False) if len(idx) else idx

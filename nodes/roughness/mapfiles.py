@@ -1,16 +1,38 @@
-"""Map files of one camera in one session: float32 EXR, 16-bit PNG previews, a JSON sidecar.
+"""Map files of one camera in one session: float32 EXR, 16-bit PNG previews, a JSON sidecar, and on request
+the textures DCC tools expect.
 
 Folder ``<root>/<session>/<camera>/``:
 
 * ``<map>.exr``: float32, ZIP-compressed; single-channel maps as channel
   ``Y``, three-channel maps as ``R, G, B`` (normals: x, y, z of the unit
-  vector in the world frame; diffuse albedo: linear R, G, B);
-* ``<map>.png``: 16-bit previews. Normals in the OpenGL convention (world
-  +Y up, green up), ``(n + 1) / 2``; albedos sRGB-encoded after scaling the
-  99.5th percentile to white; roughness, sigma and confidence linear in
-  [0, 1]; ``flags`` and ``valid`` as 8-bit PNG of their exact values;
+  vector in the world frame; diffuse albedo: linear R, G, B, with the
+  ``chromaticities`` of its colour space when it is known: the simulator's is
+  linear Rec.709/sRGB primaries, D65; a real camera's raw RGB is not
+  colour-corrected and says so in ``lightstage_colour_space``).
+* No NaN or infinity in any file (:func:`fill_unmeasured`): where a map has no
+  estimate, scalar maps hold 0, normals world +z (towards the default camera),
+  tangents world +x; ``valid.png`` (and ``flags``, ``confidence``) say which
+  pixels are measured. NaN would spread through a DCC tool's filtering and
+  mip-mapping; finite values that are merely not trusted stay as measured.
+* ``<map>.png``: 16-bit previews: normals in the OpenGL convention (world +Y
+  up, green up), ``(n + 1) / 2``; albedos sRGB-encoded after scaling their
+  99.5th percentile to white; roughness, sigma and the other scalar maps linear
+  in [0, ``PREVIEW_LINEAR``]; background (flag ``no_signal``) black, and the
+  maps that mean something only where the lobe was measured (roughness,
+  normals, view angle) black outside ``valid``. The scale of each preview is in
+  the sidecar (``previews``). ``flags`` and ``valid`` as 8-bit PNG of their
+  exact values.
 * ``maps.json``: session, camera, layout hash, LUT version, what each map
-  means, units and conventions, completeness, files, summary statistics.
+  means, units and conventions, the fill policy, completeness, files, summary
+  statistics.
+* ``textures/`` (``write_textures``): what a metallic-roughness (glTF, GGX)
+  material takes: ``base_color.png`` (diffuse albedo, sRGB), ``roughness.png``
+  (perceptual roughness sqrt(GGX alpha) in [0, 1], linear), ``specular.png``
+  (rho_s in [0, 1], linear), ``normal_object_gl.png`` (world-space normal map,
+  OpenGL: +Y up) and ``normal_tangent_gl.png`` (the image plane as the surface:
+  tangent x = image right, bitangent = image up, normal towards the camera;
+  OpenGL: green up). Unmeasured texels take the median of the valid ones (a
+  flat, typical material, not a hole).
 
 :func:`read_exr` reads the maps back (for ``lightstage report`` and tests).
 """
@@ -27,13 +49,46 @@ PREVIEW_LINEAR = {"sigma": 0.6, "beckmann_m": 1.0, "ggx_alpha": 1.0, "m_uncertai
                   "sigma1": 0.6, "sigma2": 0.6, "confidence": 1.0, "view_angle": 90.0}
 NORMALS = ("specular_normal", "diffuse_normal", "tangent")
 ALBEDOS = ("specular_albedo", "specular_albedo_coeff", "diffuse_albedo")
+#: meaningful only where the lobe was measured: their previews are black outside ``valid``
+LOBE_MAPS = ("specular_normal", "tangent", "sigma", "sigma1", "sigma2", "beckmann_m", "beckmann_m1", "beckmann_m2",
+             "ggx_alpha", "m_uncertainty", "lobe_tail", "lobe_tail_uncertainty", "view_angle",
+             "specular_albedo_coeff")
+#: what a map holds where it has no estimate (NaN in the estimator)
+FILL = {"specular_normal": (0.0, 0.0, 1.0), "diffuse_normal": (0.0, 0.0, 1.0), "tangent": (1.0, 0.0, 0.0)}
+FILL_POLICY = ("no NaN or infinity in the files: where a map has no estimate, scalar maps hold 0, normals "
+               "(0, 0, 1) (world +z, towards the default camera), tangents (1, 0, 0); valid, flags and confidence "
+               "say which pixels are measured")
+#: linear Rec.709 / sRGB primaries, D65 white: (red x, y, green x, y, blue x, y, white x, y)
+REC709 = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
 
 
-def write_exr(path: Path, arr: np.ndarray, attributes: dict | None = None) -> None:
+def fill_unmeasured(name: str, arr: np.ndarray) -> np.ndarray:
+    """``arr`` with its non-finite values replaced by the map's fill (:data:`FILL`, else 0); the same array
+    when it has none."""
+    if arr.dtype.kind != "f":
+        return arr
+    bad = ~np.isfinite(arr)
+    if not bad.any():
+        return arr
+    out = arr.copy()
+    if arr.ndim == 3 and name in FILL:
+        rows = bad.any(axis=-1)
+        out[rows] = np.asarray(FILL[name], dtype=arr.dtype)
+    else:
+        out[bad] = 0
+    return out
+
+
+def write_exr(path: Path, arr: np.ndarray, attributes: dict | None = None,
+              chromaticities: tuple[float, ...] | None = None) -> None:
+    """One float32 map; ``attributes`` as ``lightstage_<key>`` strings; ``chromaticities`` (the standard EXR
+    attribute: red, green, blue, white x, y) for colour data in a known colour space."""
     import OpenEXR
 
     arr = np.ascontiguousarray(arr, dtype=np.float32)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if chromaticities is not None:
+        header["chromaticities"] = tuple(float(c) for c in chromaticities)
     for k, v in (attributes or {}).items():
         header[f"lightstage_{k}"] = str(v)
     channels = {"RGB": arr} if arr.ndim == 3 and arr.shape[2] == 3 else {"Y": arr if arr.ndim == 2 else arr[..., 0]}
@@ -62,20 +117,53 @@ def _srgb(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
-def preview(name: str, arr: np.ndarray) -> np.ndarray:
-    """The preview image of a map: uint16 (or uint8 for flags/valid), RGB or grey, no NaN."""
+def preview_scale(name: str, arr: np.ndarray, shown: np.ndarray | None = None) -> dict:
+    """How :func:`preview` maps ``arr`` to [0, 1] (written to the sidecar's ``previews``)."""
+    if arr.dtype == np.uint8:
+        return {"encoding": "exact values, 8-bit"}
+    if name in NORMALS:
+        return {"encoding": "(n + 1) / 2, world frame, OpenGL convention (+Y up)"}
+    a = arr if shown is None else arr[shown]
+    if name in ALBEDOS:
+        pos = a[np.isfinite(a) & (a > 0)]
+        white = float(np.percentile(pos, 99.5)) if pos.size else 1.0
+        return {"encoding": "sRGB-encoded value / white", "white": white}
+    top = PREVIEW_LINEAR.get(name)
+    if top is None:
+        fin = a[np.isfinite(a)]
+        top = max(float(fin.max()), 1e-12) if fin.size else 1.0
+    return {"encoding": "linear value / white", "white": float(top)}
+
+
+def preview(name: str, arr: np.ndarray, shown: np.ndarray | None = None) -> np.ndarray:
+    """The preview image of a map: uint16 (or uint8 for flags/valid), RGB or grey, no NaN; pixels outside
+    ``shown`` (bool, H x W) black."""
     if arr.dtype == np.uint8:
         return arr
     a = np.nan_to_num(arr.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    scale = preview_scale(name, arr, shown)
     if name in NORMALS:
         v = (a + 1) / 2
     elif name in ALBEDOS:
-        finite = a[a > 0]
-        white = float(np.percentile(finite, 99.5)) if finite.size else 1.0
-        v = _srgb(a / max(white, 1e-12))
+        v = _srgb(a / max(scale["white"], 1e-12))
     else:
-        v = a / PREVIEW_LINEAR.get(name, max(float(a.max()), 1e-12))
-    return np.rint(np.clip(v, 0, 1) * 65535).astype(np.uint16)
+        v = a / scale["white"]
+    out = np.rint(np.clip(v, 0, 1) * 65535).astype(np.uint16)
+    if shown is not None:
+        out[~shown] = 0
+    return out
+
+
+def preview_mask(name: str, maps: dict) -> np.ndarray | None:
+    """Where the preview of ``name`` shows the map: not background, and for lobe maps only where valid."""
+    flags, valid = maps.get("flags"), maps.get("valid")
+    shown = None
+    if flags is not None:
+        from .estimate import FLAGS
+        shown = (flags & FLAGS["no_signal"]) == 0
+    if name in LOBE_MAPS and valid is not None:
+        shown = valid.astype(bool) if shown is None else shown & valid.astype(bool)
+    return shown
 
 
 def write_png(path: Path, img: np.ndarray) -> None:
@@ -102,35 +190,104 @@ def summarise(maps: dict) -> dict:
     return out
 
 
-def write_maps(folder: Path, maps: dict, sidecar: dict, progress=None) -> dict:
-    """Write every map (EXR + PNG preview) and the sidecar; returns the sidecar as written.
-    ``progress("write", maps_written, maps)`` is called after each map."""
+def write_maps(folder: Path, maps: dict, sidecar: dict, progress=None, write_textures: bool = False) -> dict:
+    """Write every map (EXR + PNG preview) and the sidecar, and with ``write_textures`` the DCC textures;
+    returns the sidecar as written. ``progress("write", maps_written, maps)`` is called after each map."""
     folder.mkdir(parents=True, exist_ok=True)
-    files = {}
+    files, previews = {}, {}
     attrs = {k: sidecar.get(k, "") for k in ("session", "camera", "layout_hash", "lut_version")}
+    colour = colour_space(sidecar)
     for i, (name, arr) in enumerate(maps.items()):
         if progress is not None and i:
             progress("write", i, len(maps))
         entry = {}
         if arr.dtype != np.uint8:
-            write_exr(folder / f"{name}.exr", arr, {**attrs, "map": name})
+            is_colour = name == "diffuse_albedo" and arr.ndim == 3
+            write_exr(folder / f"{name}.exr", fill_unmeasured(name, arr),
+                      {**attrs, "map": name, **({"colour_space": colour["name"]} if is_colour else {})},
+                      chromaticities=colour["chromaticities"] if is_colour else None)
             entry["exr"] = f"{name}.exr"
-        write_png(folder / f"{name}.png", preview(name, arr))
+        shown = preview_mask(name, maps)
+        write_png(folder / f"{name}.png", preview(name, arr, shown))
+        previews[name] = preview_scale(name, arr, shown)
         entry["png"] = f"{name}.png"
         entry["shape"] = list(arr.shape)
         files[name] = entry
-    doc = dict(sidecar, files=files, summary=summarise(maps), conventions={
+    doc = dict(sidecar, files=files, previews=previews, summary=summarise(maps), conventions={
         "frame": "world: x right, y up, z towards the default camera; camera: OpenCV (x right, y down, z forward)",
         "normals": "unit vectors in the world frame; PNG previews in the OpenGL convention (+Y up), (n + 1) / 2",
-        "albedo_previews": "sRGB-encoded, 99.5th percentile at white",
+        "albedo_previews": "sRGB-encoded, 99.5th percentile at white (each preview's white: previews)",
+        "previews": "background (flag no_signal) black; roughness, normal and lobe maps black outside valid",
         "roughness_model": "Torrance-Sparrow, Beckmann m (RMS slope) and GGX alpha; see messages/brdf.py",
-        "exr": "float32, ZIP; one channel Y or R, G, B"})
+        "exr": "float32, ZIP; one channel Y or R, G, B",
+        "unmeasured": FILL_POLICY,
+        "colour": colour["name"]})
+    if write_textures:
+        doc["textures"] = write_dcc_textures(folder / "textures", maps, np.asarray(sidecar.get("pose", np.eye(4)),
+                                                                                   float).reshape(4, 4))
     tmp = folder / "maps.json.tmp"
     tmp.write_text(json.dumps(doc, indent=1, sort_keys=True, default=str))
     os.replace(tmp, folder / "maps.json")
     if progress is not None:
         progress("write", len(maps), len(maps))
     return doc
+
+
+def colour_space(sidecar: dict) -> dict:
+    """The colour space of the RGB maps: the simulator renders linear Rec.709; a camera's raw RGB is its own
+    (no colour correction is applied), so it gets no chromaticities."""
+    if sidecar.get("backend") == "sim":
+        return {"name": "linear Rec.709 (sRGB primaries, D65)", "chromaticities": REC709}
+    return {"name": "camera RGB, linear, not colour-corrected (primaries unknown)", "chromaticities": None}
+
+
+def _median_fill(arr: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``arr`` with the pixels outside ``valid`` (and non-finite ones) set to the median of the valid ones."""
+    ok = valid & (np.all(np.isfinite(arr), axis=-1) if arr.ndim == 3 else np.isfinite(arr))
+    out = arr.astype(np.float32, copy=True)
+    fill = np.median(arr[ok], axis=0) if ok.any() else np.zeros(arr.shape[2:], np.float32)
+    out[~ok] = fill
+    return out
+
+
+def tangent_space_normals(normals: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """World-frame normals in the image plane's tangent frame, OpenGL convention: x = image right, y = image
+    up, z = towards the camera (a flat card facing the camera is (0, 0, 1)). ``pose`` is world-from-camera
+    (camera axes: OpenCV, x right, y down, z forward)."""
+    R = np.asarray(pose, float)[:3, :3]
+    tbn = np.stack([R[:, 0], -R[:, 1], -R[:, 2]], axis=0)  # rows: right, up, back towards the camera
+    return (normals.astype(np.float32) @ tbn.T.astype(np.float32))
+
+
+def write_dcc_textures(folder: Path, maps: dict, pose: np.ndarray) -> dict:
+    """The textures of a metallic-roughness (GGX) material from the measured maps (module docstring);
+    returns what each file holds."""
+    folder.mkdir(parents=True, exist_ok=True)
+    valid = maps["valid"].astype(bool) if "valid" in maps else np.ones(maps["diffuse_albedo"].shape[:2], bool)
+    out = {}
+
+    def png(name: str, v: np.ndarray, what: str) -> None:
+        write_png(folder / f"{name}.png", np.rint(np.clip(v, 0, 1) * 65535).astype(np.uint16))
+        out[name] = what
+
+    albedo = maps["diffuse_albedo"]
+    signal = preview_mask("diffuse_albedo", maps)
+    png("base_color", _srgb(_median_fill(albedo, signal if signal is not None else valid)),
+        "diffuse albedo, sRGB-encoded, 16-bit")
+    if "ggx_alpha" in maps:
+        png("roughness", np.sqrt(np.clip(_median_fill(maps["ggx_alpha"], valid), 0, 1)),
+            "perceptual roughness sqrt(GGX alpha) (glTF: alpha = roughness^2), linear, 16-bit")
+    if "specular_albedo_coeff" in maps:
+        png("specular", _median_fill(maps["specular_albedo_coeff"], valid),
+            "specular reflectance at normal incidence rho_s, linear, 16-bit")
+    if "specular_normal" in maps:
+        n = _median_fill(maps["specular_normal"], valid)
+        n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        png("normal_object_gl", (n + 1) / 2, "world-space normals, OpenGL (+Y up), (n + 1) / 2, 16-bit")
+        t = tangent_space_normals(n, pose)
+        png("normal_tangent_gl", (t + 1) / 2,
+            "tangent-space normals of the image plane (x right, y up, z towards the camera), OpenGL, 16-bit")
+    return out
 
 
 def read_maps(folder: Path) -> tuple[dict, dict]:

@@ -8,6 +8,8 @@ SPEC = NodeSpec(
         "rig": Param("str", "", "decode on this rig file's measured layout instead of the session's (reprocessing "
                      "captures of an uncalibrated rig with its calibration): the levels sent stay the session's"),
         "write_files": Param("bool", True, "write EXR/PNG/JSON map files"),
+        "write_textures": Param("bool", False, "also write textures/ for DCC tools: base colour, GGX perceptual "
+                                "roughness, specular, object- and tangent-space normal maps (OpenGL)"),
         "publish_maps": Param("bool", True, "publish the Maps message (all arrays)"),
         "workers": Param("int", 0, "estimation threads (0: one per core)", minimum=0),
         "min_confidence": Param("float", 0.5, "confidence at which a pixel counts as valid", minimum=0.0,

@@ -11,7 +11,7 @@ from lightstage.messages.patterns import pattern_set
 from lightstage.messages.types import Frame
 from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
 from lightstage.nodes.camera.sim.scenes import SimCamera
-from lightstage.nodes.roughness.mapfiles import read_maps
+from lightstage.nodes.roughness.mapfiles import fill_unmeasured, read_maps
 from lightstage.nodes.roughness.pipeline import SessionInfo, process
 from lightstage.nodes.separator.separate import Separated, separate
 from tests.conftest import ROOT
@@ -54,7 +54,8 @@ def test_graph_maps_equal_the_library_on_the_same_frames(launch, tmp_path):
     for name, arr in result.maps.items():
         got = maps[name]
         assert got.shape == arr.shape, name
-        assert np.array_equal(got, arr.astype(got.dtype), equal_nan=True), name
+        # the files hold the documented fill where the estimator has no estimate (NaN)
+        assert np.array_equal(got, fill_unmeasured(name, arr).astype(got.dtype)), name
 
 
 def test_three_camera_graph(launch, tmp_path):

@@ -5,6 +5,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -15,7 +16,7 @@ from lightstage.messages.layouts import even_layout
 from lightstage.messages.patterns import pattern_set
 from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
 from lightstage.nodes.camera.sim.scenes import SimCamera
-from lightstage.nodes.roughness.mapfiles import read_maps
+from lightstage.nodes.roughness.mapfiles import read_maps, fill_unmeasured
 from tests.conftest import ROOT
 from lightstage.tools.capture_folder import ManifestError, load_folder, process_folder, write_folder
 
@@ -84,8 +85,8 @@ def test_process_and_the_roughness_node_share_one_path(processed):
     """The folder's maps equal the pipeline's result on the same photographs, map for map."""
     scene, maps, side, out, d = processed
     result, _, _ = process_folder(d / "capture", None)
-    for name, arr in result.maps.items():
-        assert np.array_equal(maps[name], arr.astype(maps[name].dtype), equal_nan=True), name
+    for name, arr in result.maps.items():  # the files: the estimate, with the documented fill where it has none
+        assert np.array_equal(maps[name], fill_unmeasured(name, arr).astype(maps[name].dtype)), name
 
 
 def test_rendering_ground_truth_equals_the_simulators_photograph(tmp_path):
@@ -338,3 +339,73 @@ def test_processing_reports_its_stages_in_order_and_bars_draw_them(small, tmp_pa
     with StageBars("process", stream=quiet) as bars:  # not a terminal: nothing drawn
         bars("read", 1, 2)
     assert quiet.getvalue() == ""
+
+
+def test_map_files_hold_no_nan_say_their_colour_space_and_preview_only_what_was_measured(processed):
+    """The documented fill policy, colour metadata and clean previews (nodes/roughness/mapfiles.py)."""
+    import OpenEXR
+
+    from lightstage.nodes.roughness.estimate import FLAGS
+    from lightstage.nodes.roughness.mapfiles import REC709
+    scene, maps, side, out, d = processed
+    result, _, _ = process_folder(d / "capture", None)
+    folder = d / "maps" / "offline" / "cam0"
+    for name, arr in result.maps.items():
+        if arr.dtype.kind != "f":
+            continue
+        got = maps[name]
+        assert np.isfinite(got).all(), name
+        had = np.isfinite(arr)
+        assert np.array_equal(got[had], arr[had]), name  # finite estimates are written as they are
+    n = result.maps["specular_normal"]
+    none = ~np.isfinite(n).all(axis=-1)
+    assert none.any() and np.all(maps["specular_normal"][none] == [0, 0, 1])
+    assert np.all(maps["beckmann_m"][~np.isfinite(result.maps["beckmann_m"])] == 0)
+    assert "no NaN" in side["conventions"]["unmeasured"]
+
+    with OpenEXR.File(str(folder / "diffuse_albedo.exr")) as f:  # the simulator's colour space, stated
+        h = f.header()
+        assert np.allclose(h["chromaticities"], REC709) and "Rec.709" in h["lightstage_colour_space"]
+    with OpenEXR.File(str(folder / "specular_normal.exr")) as f:
+        assert "chromaticities" not in f.header()  # data, not colour
+
+    background = (maps["flags"] & FLAGS["no_signal"]) != 0
+    valid = maps["valid"].astype(bool)
+    assert background.any() and (~valid & ~background).any()
+    albedo_png = cv2.imread(str(folder / "diffuse_albedo.png"), cv2.IMREAD_UNCHANGED)
+    m_png = cv2.imread(str(folder / "beckmann_m.png"), cv2.IMREAD_UNCHANGED)
+    assert np.all(albedo_png[background] == 0) and albedo_png[~background].any()
+    assert np.all(m_png[~valid] == 0)
+    white = side["previews"]["diffuse_albedo"]["white"]
+    assert side["previews"]["beckmann_m"] == {"encoding": "linear value / white", "white": 1.0}
+    assert white == pytest.approx(np.percentile(maps["diffuse_albedo"][~background & (maps["diffuse_albedo"] > 0)
+                                                                     .all(-1)], 99.5), rel=0.05)
+
+
+def test_dcc_textures(small, tmp_path):
+    """--textures: a metallic-roughness material's textures, each checked against the maps it comes from."""
+    out = json.loads(cli("process", str(small), "--out", str(tmp_path / "m"), "--textures").stdout)
+    folder = Path(out["folder"])
+    maps, side = read_maps(folder)
+    tex = folder / "textures"
+    assert set(side["textures"]) == {"base_color", "roughness", "specular", "normal_object_gl", "normal_tangent_gl"}
+    valid = maps["valid"].astype(bool)
+    assert valid.sum() > 50
+
+    def load(name):
+        img = cv2.imread(str(tex / f"{name}.png"), cv2.IMREAD_UNCHANGED)
+        img = img[..., ::-1] if img.ndim == 3 else img
+        return img.astype(np.float64) / 65535
+
+    rough = load("roughness")
+    alpha = maps["ggx_alpha"]
+    measured = valid & (alpha > 0)  # (a valid pixel can lack alpha: 0 in the file)
+    assert np.allclose(rough[measured], np.sqrt(np.clip(alpha[measured], 0, 1)), atol=1e-4)
+    assert np.allclose(rough[~measured], np.median(np.sqrt(alpha[measured])), atol=0.02)  # a neutral fill
+    n_obj = load("normal_object_gl") * 2 - 1
+    assert np.allclose(n_obj[valid], maps["specular_normal"][valid], atol=2e-4)
+    # tangent space of the image plane: the camera of sim_folder looks down world -z from +z, so x right and
+    # y up are the world's, and a normal facing the camera is (0, 0, 1)
+    n_tan = load("normal_tangent_gl") * 2 - 1
+    assert np.allclose(n_tan[valid], maps["specular_normal"][valid], atol=2e-4)
+    assert np.all(np.isfinite(load("base_color")))

@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("folder")
     p.add_argument("--out", help="output root (default: FOLDER/maps); maps go to OUT/<session>/<camera>/")
     p.add_argument("--workers", type=int, default=0, help="estimation threads (0: one per core)")
+    p.add_argument("--textures", action="store_true", help="also write textures/ for DCC tools (base colour, GGX "
+                   "roughness, specular, object- and tangent-space normal maps, OpenGL convention)")
     p.set_defaults(func=run)
 
 
@@ -31,7 +33,8 @@ def run(args) -> int:
     with warnings.catch_warnings(record=True) as caught, StageBars("process") as bars:
         warnings.simplefilter("always")
         try:  # stages: read (photographs), table, estimate (tiles), write (maps)
-            result, sidecar, cap = process_folder(folder, out, workers=args.workers or None, progress=bars)
+            result, sidecar, cap = process_folder(folder, out, workers=args.workers or None, progress=bars,
+                                                  write_textures=args.textures)
         except (ManifestError, ValueError) as exc:
             bars.close()
             return fail(str(exc), 2)
