@@ -23,12 +23,13 @@ include:
 nodes:
   - name: recorder
     type: recorder
-    params: {{output_dir: "{rec}", name: session}}
+    params: {{output_dir: "{rec}", name: session{extra}}}
 """
 
 
-def record(launch, tmp_path, sessions=1, res=128):
-    text = CAPTURE_AND_RECORD.format(launch=ROOT / "launch", out=tmp_path / "live", rec=tmp_path / "rec", res=res)
+def record(launch, tmp_path, sessions=1, res=128, topics=None):
+    text = CAPTURE_AND_RECORD.format(launch=ROOT / "launch", out=tmp_path / "live", rec=tmp_path / "rec", res=res,
+                                     extra=f", topics: {json.dumps(topics)}" if topics else "")
     la = launch(text)
     client = la.wait_ready(60)
     results = [capture(client, maps=True, timeout_s=180) for _ in range(sessions)]
@@ -208,3 +209,81 @@ def test_bag_record_joins_a_running_graph_midstream_and_its_recording_replays(la
     assert set(live) == set(replayed)
     for name in live:
         assert np.array_equal(live[name], replayed[name], equal_nan=True), name
+
+
+def test_bag_convert_to_foxglove_is_read_back_by_an_independent_reader(launch, tmp_path):
+    """`bag convert --to foxglove`: every image a foxglove.RawImage whose schema, encoding and pixels an
+    independent MCAP reader (the mcap library, protobuf decoded from the schema in the file) checks against
+    the original messages; session metadata and light states as JSON."""
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from lightstage.messages.wire import decode
+    (res,), _ = record(launch, tmp_path, res=64, topics=["*"])
+    src = tmp_path / "rec" / "session.mcap"
+    out = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "bag", "convert", str(src),
+                          str(tmp_path / "fox.mcap"), "--to", "foxglove"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout)
+    original = {}  # (topic, log_time) -> decoded message
+    for m in open_recording(src).messages():
+        original[(m.topic, m.log_time)] = decode([m.topic.encode(), *m.payload()])[0]
+    images = json_msgs = 0
+    seen_topics = set()
+    with open(tmp_path / "fox.mcap", "rb") as f:
+        protobuf = DecoderFactory()
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            seen_topics.add(channel.topic)
+            if channel.message_encoding == "protobuf":
+                decoded = protobuf.decoder_for(channel.message_encoding, schema)(message.data)
+                assert schema.name == "foxglove.RawImage" and schema.encoding == "protobuf"
+                base, _, field = channel.topic.rpartition("/")
+                if (channel.topic, message.log_time) in original:  # a Frame: its image on the topic itself
+                    msg, arr = original[(channel.topic, message.log_time)], None
+                    arr = msg.image
+                else:
+                    msg = original[(base, message.log_time)]
+                    arr = msg.maps[field] if hasattr(msg, "maps") else getattr(msg, field)
+                h, w = arr.shape[:2]
+                assert (decoded.width, decoded.height) == (w, h)
+                assert decoded.timestamp.ToNanoseconds() == (getattr(msg, "capture_ns", 0) or message.log_time)
+                px = np.frombuffer(decoded.data, np.uint8)
+                if arr.ndim == 2 and arr.dtype == np.uint16:
+                    assert decoded.encoding == "mono16" and decoded.step == 2 * w
+                    assert np.array_equal(px.view("<u2").reshape(h, w), arr)
+                elif arr.ndim == 2 and arr.dtype.kind == "f":
+                    assert decoded.encoding == "32FC1" and decoded.step == 4 * w
+                    assert np.array_equal(px.view("<f4").reshape(h, w), arr, equal_nan=True)
+                elif arr.ndim == 2 and arr.dtype == np.uint8:
+                    assert decoded.encoding == "mono8" and np.array_equal(px.reshape(h, w), arr)
+                elif arr.dtype == np.uint16:  # 16-bit RGB: Foxglove shows 8 bits, the high byte
+                    assert decoded.encoding == "rgb8" and channel.metadata["lightstage_pixels"] == "16-bit high byte"
+                    assert np.array_equal(px.reshape(h, w, 3), (arr >> 8).astype(np.uint8))
+                else:  # float RGB: normals (n + 1) / 2, others sRGB-normalised
+                    assert decoded.encoding == "rgb8" and decoded.step == 3 * w
+                    x = np.nan_to_num(arr.astype(np.float64))
+                    if field.endswith("normal"):
+                        want = (x + 1) / 2
+                    else:
+                        white = np.percentile(x[x > 0], 99.5)
+                        assert channel.metadata["lightstage_pixels"].startswith("sRGB of value / ")
+                        lin = np.clip(x / white, 0, 1)  # IEC 61966-2-1
+                        want = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
+                    want = np.rint(np.clip(want, 0, 1) * 255)
+                    assert np.abs(px.reshape(h, w, 3).astype(int) - want).max() <= 1, channel.topic
+                images += 1
+            else:
+                assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+                body = json.loads(message.data)
+                assert schema.name.startswith("lightstage.")
+                json_msgs += 1
+                if schema.name == "lightstage.LightState":
+                    lit = original[(channel.topic, message.log_time)]
+                    assert body["levels"] == lit.levels.tolist() and body["pattern"] == lit.pattern
+                if schema.name == "lightstage.SessionStart":
+                    assert body["session"] == res["session"]
+    assert images == summary["images"] and json_msgs == summary["json"] > 0
+    assert {"cam0/frames", "lights/state", "lights/session", "maps/beckmann_m", "maps/specular_normal",
+            "separated/specular"} <= seen_topics, sorted(seen_topics)
+    assert images >= 14 + 7 * 2  # every photograph, every separated pattern's images, the maps

@@ -184,3 +184,25 @@ def test_a_refused_direct_write_continues_through_the_page_cache(tmp_path):
     f.end()
     f.close()
     assert (tmp_path / "x.bin").read_bytes() == b"b" * 100 + b"a" * 5000 + b"c" * 10
+
+
+@pytest.mark.parametrize("compression", ["lz4", "none"])
+def test_frame_chunks_of_4_mib_and_more_carry_their_crc(tmp_path, compression):
+    """Every chunk, a 4 MiB frame's own too, has a non-zero uncompressed CRC-32 that the mcap library's
+    reader checks (before, frame chunks >= 4 MiB were written with uncompressed_crc = 0)."""
+    import zlib
+
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    w = RecordingWriter(tmp_path / "rec", compression=compression, io="buffered")
+    for i in range(3):
+        raw, meta = message(i, (1450, 1450))  # just over 4 MiB of 16-bit pixels
+        w.add(meta.topic, raw.header, raw.payload())
+    w.close()
+    with open(tmp_path / "rec.mcap", "rb") as fh:
+        chunks = [r for r in StreamReader(fh, emit_chunks=True, validate_crcs=True).records if isinstance(r, Chunk)]
+    big = [c for c in chunks if c.uncompressed_size >= 4 << 20]
+    assert len(big) == 3
+    for c in big:
+        data = c.data if c.compression == "" else __import__("lz4.frame").frame.decompress(c.data)
+        assert c.uncompressed_crc != 0 and c.uncompressed_crc == zlib.crc32(data)

@@ -1,4 +1,4 @@
-"""`lightstage bag record | info | play | recover | export`: recordings (MCAP) outside a launch file.
+"""`lightstage bag record | info | play | recover | export | convert`: recordings (MCAP) outside a launch file.
 
 ``record`` and ``play`` run a graph of one node (recorder, player);
 ``record`` attaches it to a running graph and subscribes reliably to that
@@ -18,7 +18,7 @@ from .common import add_graph_arg, fail, print_json
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bag", help="recordings: record, info, play, recover, export")
+    p = sub.add_parser("bag", help="recordings: record, info, play, recover, export, convert")
     verbs = p.add_subparsers(dest="verb", metavar="VERB", required=True)
     rec = verbs.add_parser("record", help="record topics of a running graph (a recorder node attached to it)")
     rec.add_argument("topics", nargs="*", help="topics or globs (default: what reprocessing a capture needs)")
@@ -57,6 +57,14 @@ def register(sub) -> None:
     ep.add_argument("--skip-damaged", action="store_true",
                     help="export what a damaged recording still holds (default: refuse, naming the damage)")
     ep.set_defaults(func=run_export)
+    cp = verbs.add_parser("convert", help="a recording Foxglove and Lichtblick display (foxglove.RawImage "
+                                          "frames and maps, JSON metadata and light states)")
+    cp.add_argument("file")
+    cp.add_argument("out", help="the new .mcap file")
+    cp.add_argument("--to", choices=["foxglove"], required=True)
+    cp.add_argument("--skip-damaged", action="store_true",
+                    help="convert what a damaged recording still holds (default: refuse, naming the damage)")
+    cp.set_defaults(func=run_convert)
 
 
 def summarize(path, progress=None) -> dict:
@@ -208,4 +216,17 @@ def run_export(args) -> int:
     except (RecordingError, ValueError) as exc:
         return fail(str(exc))
     print(json.dumps({"session": args.session, "folders": [str(w) for w in written]}))
+    return 0
+
+
+def run_convert(args) -> int:
+    from lightstage.messages.recording import RecordingError
+    from lightstage.tools.foxglove import convert_to_foxglove
+    from lightstage.tools.progress import StageBars
+    try:
+        with StageBars("bag", unit="msg") as bars:
+            out = convert_to_foxglove(args.file, Path(args.out), progress=bars, skip_damaged=args.skip_damaged)
+    except (RecordingError, ValueError, OSError) as exc:
+        return fail(str(exc))
+    print(json.dumps(out))
     return 0
