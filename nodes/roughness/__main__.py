@@ -67,6 +67,9 @@ class RoughnessNode(NodeLogic):
         new layout takes seconds); the maps of the session queue behind it."""
         t0 = time.monotonic()
         decode_on = self.rig.layout() if self.rig else None
+        self.ctx.log.info("roughness.table", f"session {action.session}: preparing the lookup table for layout "
+                          f"{action.layout.name} ({action.layout.n} lights; the first build of a layout takes "
+                          f"seconds, then it is cached)", session=action.session)
 
         def done(_, error) -> None:
             if isinstance(error, ValueError):

@@ -16,7 +16,7 @@ from lightstage.messages.patterns import pattern_set
 from lightstage.messages.types import Frame
 from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
 from lightstage.nodes.camera.sim.scenes import SimCamera
-from lightstage.nodes.roughness.mapfiles import read_maps
+from lightstage.nodes.roughness.mapfiles import fill_unmeasured, read_maps
 from lightstage.nodes.roughness.pipeline import SessionInfo, process
 from lightstage.nodes.separator.separate import separate
 from lightstage.tools.verbs.capture import capture
@@ -91,13 +91,14 @@ def test_emulated_basler_camera_gives_the_library_maps(launch, tmp_path, fmt, sh
     assert res["status"] == "complete", (res, la.output[-3000:])
     maps, side = read_maps(tmp_path / "maps" / res["session"] / "cam0")
     assert side["photometry"]["linearity"] == "linear"
-    ref = library_maps(cam, patterns, shots, shift)
+    # the files hold the documented fill where the library has no estimate (NaN)
+    ref = {name: fill_unmeasured(name, arr) for name, arr in library_maps(cam, patterns, shots, shift).items()}
     if shift == 0:
         for name, arr in ref.items():
-            assert np.array_equal(maps[name], arr.astype(maps[name].dtype), equal_nan=True), name
+            assert np.array_equal(maps[name], arr.astype(maps[name].dtype)), name
     else:  # 12 bits: the served values are the 16-bit ones >> 4, so the library is given the same
         for name, arr in ref.items():
-            assert np.allclose(maps[name], arr, rtol=1e-5, atol=1e-6, equal_nan=True), name
+            assert np.allclose(maps[name], arr, rtol=1e-5, atol=1e-6), name
     assert "camera.linearity" in la.output and "pylon camera open" in la.output
 
 

@@ -205,7 +205,12 @@ def test_a_camera_that_prepares_longer_than_the_ready_timeout_is_waited_for(laun
     la = launch(LAUNCH / "sim_capture.yaml", f"output_dir:={tmp_path / 'maps'}", "resolution:=1024",
                 "lights.ready_timeout_s:=3.0")
     client = la.wait_ready(60)
-    res = capture(client, maps=False, timeout_s=120)
-    assert res["status"] == "complete", res
+    sid = capture(client, wait=False)["session"]
+    deadline = time.monotonic() + 60
+    while (res := client.command("lights", "result", {"session": sid}))["status"] == "running" \
+            and res["step"] == 0 and time.monotonic() < deadline:
+        time.sleep(0.1)  # step 0 is shown once every camera is ready
+    assert res["status"] == "running" and res["step"] >= 1, res  # not aborted for readiness
+    client.command("lights", "abort")  # the photographs at 1024^2 would take long and prove nothing more
     out = la.output
     assert "camera.progress" in out and "is preparing" in out, out[-3000:]
