@@ -266,6 +266,10 @@ class SeparatedFrameV1(Message):
         return SeparatedFrame(**vars(self), linearity="unknown")
 
 
+#: the maps of a Maps message that are unit vectors (world frame, x, y, z), not colours or scalars
+VECTOR_MAPS = ("specular_normal", "diffuse_normal", "tangent")
+
+
 @register
 @dataclass
 class Maps(Message):

@@ -10,101 +10,19 @@ flatbuffer, ros1, cdr). The converter reads every message with ``messages.record
 * every other message (SessionStart, LightState, SessionEnd, Log, Stats ...) as JSON on ``<topic>``, with a
   JSON Schema titled ``lightstage.<Schema>``; small arrays (light levels) as lists, large ones summarised.
 
-Pixels (:func:`raw_image`): 8-bit mono/RGB/RGBA and 16-bit and float32 mono are written exactly (``mono8``,
-``rgb8``, ``rgba8``, ``mono16``, ``32FC1``, little-endian). Foxglove has no 16-bit or float colour encoding,
-so those become ``rgb8`` for display: 16-bit RGB keeps its high byte; float RGB is normalised, normals as
-``(n + 1) / 2``, everything else sRGB-encoded with its 99.5th percentile at white (NaN black). Each image
-channel's metadata says which rule it used; the lossless data stay in the original recording.
+Pixels follow ``messages/foxglove.py`` (exact where Foxglove has an encoding for them, else ``rgb8`` for
+display); each image channel's metadata says which rule it used; the lossless data stay in the original
+recording.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
-from lightstage.nodes.roughness.mapfiles import NORMALS, _srgb
-
-MIN_IMAGE_PX = 8
-JSON_ARRAY_MAX = 4096  # longer arrays are summarised in JSON, not listed
-
-EXACT = "exact"
-
-
-def is_image(a) -> bool:
-    return (isinstance(a, np.ndarray) and a.ndim in (2, 3) and min(a.shape[:2]) >= MIN_IMAGE_PX
-            and (a.ndim == 2 or a.shape[2] in (1, 3, 4)))
-
-
-def raw_image(name: str, a: np.ndarray) -> tuple[str, int, bytes, str]:
-    """``(encoding, step, data, rule)`` of one image for a foxglove.RawImage (module docstring)."""
-    if a.ndim == 3 and a.shape[2] == 1:
-        a = a[..., 0]
-    h, w = a.shape[:2]
-    if a.dtype == np.bool_:
-        a = a.astype(np.uint8)
-    if a.ndim == 2:
-        if a.dtype == np.uint8:
-            return "mono8", w, np.ascontiguousarray(a).tobytes(), EXACT
-        if a.dtype == np.uint16:
-            return "mono16", 2 * w, np.ascontiguousarray(a, dtype="<u2").tobytes(), EXACT
-        if a.dtype.kind == "f":
-            return "32FC1", 4 * w, np.ascontiguousarray(a, dtype="<f4").tobytes(), EXACT
-        raise ValueError(f"{name}: no Foxglove encoding for a {a.dtype} image")
-    channels = a.shape[2]
-    if a.dtype == np.uint8:
-        return ("rgb8" if channels == 3 else "rgba8"), channels * w, np.ascontiguousarray(a).tobytes(), EXACT
-    if a.dtype == np.uint16:
-        return "rgb8", 3 * w, np.ascontiguousarray(a[..., :3] >> 8, dtype=np.uint8).tobytes(), "16-bit high byte"
-    if a.dtype.kind != "f":
-        raise ValueError(f"{name}: no Foxglove encoding for a {a.dtype} image")
-    rgb = np.nan_to_num(a[..., :3].astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-    if name in NORMALS:
-        v, rule = (rgb + 1) / 2, "(n + 1) / 2"
-    else:
-        pos = rgb[rgb > 0]
-        white = float(np.percentile(pos, 99.5)) if pos.size else 1.0
-        v, rule = _srgb(rgb / max(white, 1e-12)), f"sRGB of value / {white:.6g}"
-    return "rgb8", 3 * w, np.rint(np.clip(v, 0, 1) * 255).astype(np.uint8).tobytes(), rule
-
-
-def plain_json(v):
-    """A message field as JSON: arrays listed when small, summarised when large; bytes summarised."""
-    if isinstance(v, np.ndarray):
-        if v.size <= JSON_ARRAY_MAX:
-            return np.where(np.isfinite(v), v, None).tolist() if v.dtype.kind == "f" else v.tolist()
-        return {"dtype": v.dtype.str, "shape": list(v.shape)}
-    if isinstance(v, (bytes, bytearray, memoryview)):
-        return {"bytes": len(v)}
-    if isinstance(v, dict):
-        return {str(k): plain_json(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [plain_json(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
-
-
-def split_message(msg) -> tuple[dict[str, np.ndarray], dict]:
-    """``(images, rest)`` of a decoded message: its image arrays by field (a dict of maps by map name), and
-    every other field as JSON."""
-    images, rest = {}, {}
-    for f in dataclasses.fields(msg):
-        v = getattr(msg, f.name)
-        if isinstance(v, dict) and v and all(isinstance(x, np.ndarray) for x in v.values()) \
-                and any(is_image(x) for x in v.values()):
-            images.update({k: x for k, x in v.items() if is_image(x)})
-            rest[f.name] = {k: plain_json(x) for k, x in v.items() if not is_image(x)}
-        elif is_image(v):
-            images[f.name] = v
-        else:
-            rest[f.name] = plain_json(v)
-    return images, rest
-
+from lightstage.messages.foxglove import image_topic, json_schema, json_topic, raw_image, split_message
 
 def _file_descriptor_set(descriptor) -> bytes:
     """The FileDescriptorSet of a protobuf message type and every file it imports (the MCAP schema data)."""
@@ -158,10 +76,8 @@ class FoxgloveWriter:
 
     def json(self, topic: str, schema: str, body: dict, log_time: int) -> None:
         if schema not in self.json_schemas:
-            doc = {"title": f"lightstage.{schema}", "type": "object",
-                   "properties": {k: {} for k in body}}
-            self.json_schemas[schema] = self.writer.register_schema(f"lightstage.{schema}", "jsonschema",
-                                                                    json.dumps(doc).encode())
+            self.json_schemas[schema] = self.writer.register_schema(
+                f"lightstage.{schema}", "jsonschema", json.dumps(json_schema(schema, body)).encode())
         cid = self._channel(topic, "json", self.json_schemas[schema])
         self.writer.add_message(cid, log_time, json.dumps(body, allow_nan=False).encode(), log_time)
         self.counts["json"] += 1
@@ -200,9 +116,8 @@ def convert_to_foxglove(recording, out: Path, *, progress=None, skip_damaged: bo
             stamp = getattr(msg, "capture_ns", 0) or m.log_time
             frame_id = str(getattr(msg, "camera", "") or m.topic.split("/")[0])
             for name, arr in images.items():
-                topic = m.topic if len(images) == 1 and name in ("image", "frame") else f"{m.topic}/{name}"
-                w.image(topic, name, arr, stamp, frame_id, m.log_time)
-            w.json(f"{m.topic}/meta" if images else m.topic, m.schema, rest, m.log_time)
+                w.image(image_topic(m.topic, name, len(images)), name, arr, stamp, frame_id, m.log_time)
+            w.json(json_topic(m.topic, bool(images)), m.schema, rest, m.log_time)
             if progress is not None:
                 progress("convert", i + 1, len(msgs))
     except BaseException:

@@ -45,9 +45,12 @@ from pathlib import Path
 
 import numpy as np
 
+from lightstage.messages.colour import REC709, srgb_encode
+from lightstage.messages.types import VECTOR_MAPS
+
 PREVIEW_LINEAR = {"sigma": 0.6, "beckmann_m": 1.0, "ggx_alpha": 1.0, "m_uncertainty": 0.1, "lobe_tail": 1.0, "lobe_tail_uncertainty": 1.0, "beckmann_m1": 1.0, "beckmann_m2": 1.0,
                   "sigma1": 0.6, "sigma2": 0.6, "confidence": 1.0, "view_angle": 90.0}
-NORMALS = ("specular_normal", "diffuse_normal", "tangent")
+NORMALS = VECTOR_MAPS
 ALBEDOS = ("specular_albedo", "specular_albedo_coeff", "diffuse_albedo")
 #: meaningful only where the lobe was measured: their previews are black outside ``valid``
 LOBE_MAPS = ("specular_normal", "tangent", "sigma", "sigma1", "sigma2", "beckmann_m", "beckmann_m1", "beckmann_m2",
@@ -58,8 +61,6 @@ FILL = {"specular_normal": (0.0, 0.0, 1.0), "diffuse_normal": (0.0, 0.0, 1.0), "
 FILL_POLICY = ("no NaN or infinity in the files: where a map has no estimate, scalar maps hold 0, normals "
                "(0, 0, 1) (world +z, towards the default camera), tangents (1, 0, 0); valid, flags and confidence "
                "say which pixels are measured")
-#: linear Rec.709 / sRGB primaries, D65 white: (red x, y, green x, y, blue x, y, white x, y)
-REC709 = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
 
 
 def fill_unmeasured(name: str, arr: np.ndarray) -> np.ndarray:
@@ -112,11 +113,6 @@ def read_exr(path: Path) -> np.ndarray:
         return next(iter(ch.values())).pixels.astype(np.float32)
 
 
-def _srgb(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0, 1)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-
-
 def preview_scale(name: str, arr: np.ndarray, shown: np.ndarray | None = None) -> dict:
     """How :func:`preview` maps ``arr`` to [0, 1] (written to the sidecar's ``previews``)."""
     if arr.dtype == np.uint8:
@@ -145,7 +141,7 @@ def preview(name: str, arr: np.ndarray, shown: np.ndarray | None = None) -> np.n
     if name in NORMALS:
         v = (a + 1) / 2
     elif name in ALBEDOS:
-        v = _srgb(a / max(scale["white"], 1e-12))
+        v = srgb_encode(a / max(scale["white"], 1e-12))
     else:
         v = a / scale["white"]
     out = np.rint(np.clip(v, 0, 1) * 65535).astype(np.uint16)
@@ -272,7 +268,7 @@ def write_dcc_textures(folder: Path, maps: dict, pose: np.ndarray) -> dict:
 
     albedo = maps["diffuse_albedo"]
     signal = preview_mask("diffuse_albedo", maps)
-    png("base_color", _srgb(_median_fill(albedo, signal if signal is not None else valid)),
+    png("base_color", srgb_encode(_median_fill(albedo, signal if signal is not None else valid)),
         "diffuse albedo, sRGB-encoded, 16-bit")
     if "ggx_alpha" in maps:
         png("roughness", np.sqrt(np.clip(_median_fill(maps["ggx_alpha"], valid), 0, 1)),

@@ -6,9 +6,11 @@ For each frame size (1080p RGB8, 12 MP mono16) it runs, alternately and in
 the same run, (a) a launched graph ``synthetic_source -> counting_sink`` in
 reliable mode and (b) two bare processes sending the same buffers over an
 ipc PUSH/PULL pair with ``copy=False``. Throughput is measured at the
-receiver from the first to the last message. Prints a table, then one JSON
-line: throughput of both, their ratio (median over repeats) and drop counts.
-Target: ratio >= 0.7 for both sizes, zero drops.
+receiver from the first to the last message. Prints each repeat (both
+throughputs side by side and their ratio), then per size the medians and the
+ratio of the medians (the figure the README quotes, so its numbers agree with
+each other), then one JSON line. Target: ratio of medians >= 0.9 for both
+sizes, zero drops.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 import zmq
+
+TARGET = 0.9  # of raw pyzmq's throughput
 
 SIZES = {
     "1080p_rgb8": dict(width=1920, height=1080, channels=3, dtype="u1"),
@@ -113,22 +117,25 @@ def main(argv=None) -> None:
         count = args.frames or max(20, int(1.5e9 / nbytes))
         rt, raw = [], []
         drops = 0
-        for _ in range(args.repeats):
+        for i in range(args.repeats):
             r = run_runtime(size, count)
             drops += r["drops"] + (count - r["count"])
             rt.append(r["bytes"] / r["elapsed_s"])
             w = run_raw(size, count)
             raw.append(w["bytes"] / w["elapsed_s"])
+            print(f"{name:12s} repeat {i + 1}: runtime {rt[-1] / 1e6:8.1f} MB/s  raw {raw[-1] / 1e6:8.1f} MB/s  "
+                  f"ratio {rt[-1] / raw[-1]:.3f}", file=sys.stderr)
         ratios = [a / b for a, b in zip(rt, raw)]
+        median_rt, median_raw = statistics.median(rt), statistics.median(raw)
         entry = {"frame_bytes": nbytes, "frames_per_run": count, "repeats": args.repeats,
-                 "runtime_MBps": round(statistics.median(rt) / 1e6, 1),
-                 "raw_MBps": round(statistics.median(raw) / 1e6, 1),
-                 "ratio": round(statistics.median(ratios), 3), "ratios": [round(r, 3) for r in ratios],
-                 "drops": drops, "target_ratio": 0.7}
-        entry["meets_target"] = entry["ratio"] >= 0.7 and drops == 0
+                 "runtime_MBps": round(median_rt / 1e6, 1), "raw_MBps": round(median_raw / 1e6, 1),
+                 "ratio": round(median_rt / median_raw, 3),  # of the medians: runtime_MBps / raw_MBps
+                 "ratios": [round(r, 3) for r in ratios], "drops": drops, "target_ratio": TARGET}
+        entry["meets_target"] = entry["ratio"] >= TARGET and drops == 0
         result["sizes"][name] = entry
-        print(f"{name:12s} runtime {entry['runtime_MBps']:8.1f} MB/s  raw {entry['raw_MBps']:8.1f} MB/s  "
-              f"ratio {entry['ratio']:.3f} {entry['ratios']}  drops {drops}", file=sys.stderr)
+        print(f"{name:12s} median: runtime {entry['runtime_MBps']:8.1f} MB/s  raw {entry['raw_MBps']:8.1f} MB/s  "
+              f"ratio of medians {entry['ratio']:.3f} (per repeat {entry['ratios']})  drops {drops}",
+              file=sys.stderr)
     result["meets_target"] = all(e["meets_target"] for e in result["sizes"].values())
     print(json.dumps(result))
 
