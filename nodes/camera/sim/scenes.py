@@ -89,7 +89,7 @@ class SimCamera:
         return d
 
 
-@functools.lru_cache(maxsize=2)
+@functools.lru_cache(maxsize=4)  # a supersampled scene needs its fine and its pixel rays: two cameras' worth
 def _rays(cam: SimCamera) -> np.ndarray:
     rays = pixel_rays(cam.K, cam.pose, cam.height, cam.width, distortion=cam.distortion or None,
                       subsample=cam.supersample)
