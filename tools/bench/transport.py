@@ -109,7 +109,7 @@ def run_runtime(size: dict, count: int) -> dict:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=0, help="frames per run (default: about 1.5 GB per run)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=9, help="alternating runs of each (the machine is noisy)")
     args = ap.parse_args(argv)
     result = {"benchmark": "transport", "sizes": {}}
     for name, size in SIZES.items():
