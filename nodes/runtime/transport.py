@@ -315,7 +315,8 @@ class Subscription:
         self.socket.connect(new)
 
     def receive(self, on_decode_error: Callable[[str, DecodeError], None]) -> list[tuple[Message, Meta]]:
-        """Messages ready for the handler: one (reliable) or the newest of all queued (latest)."""
+        """Messages ready for the handler: one (reliable), or of each topic the newest queued (latest: a port
+        of several topics, a console's, loses no topic's only message to another topic's newer one)."""
         out: list[tuple[Message, Meta]] = []
         while True:
             try:
@@ -324,9 +325,13 @@ class Subscription:
                 break
             item = self._decode(frames, on_decode_error)
             if item is not None:
-                if self.mode == "latest" and out:
-                    self.counters[out[-1][1].topic].superseded += 1
-                    out.pop()
+                if self.mode == "latest":
+                    topic = item[1].topic
+                    for i, (_, m) in enumerate(out):
+                        if m.topic == topic:
+                            self.counters[topic].superseded += 1
+                            del out[i]
+                            break
                 out.append(item)
             if self.mode == "reliable" and len(out) >= self.batch:
                 break

@@ -149,13 +149,14 @@ def run_info(args) -> int:
     return 0
 
 
-def run_one_node(verb: str, type_: str, params: dict, attach=None, stop_after_s: float = 0.0) -> int:
-    """Run a graph of one ``type_`` node (``bag record``, ``bag play``) until it ends."""
+def run_one_node(verb: str, type_: str, params: dict, attach=None, stop_after_s: float = 0.0,
+                 label: str = "") -> int:
+    """Run a graph of one ``type_`` node (``bag record``, ``bag play``, ``console``) until it ends."""
     from lightstage.tools.launch import LaunchError, build
     from lightstage.tools.launch.parse import LaunchDescription, NodeDecl, Respawn
     from .launch import run_graph
 
-    label = f"<bag {verb}>"
+    label = label or f"<bag {verb}>"
     node = NodeDecl(name=type_, type=type_, namespace="", params=params, remap={}, delivery={}, respawn=Respawn(),
                     required=True, file=label, line=0)
     try:

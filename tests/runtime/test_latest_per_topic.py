@@ -1,0 +1,38 @@
+"""A latest-mode port of several topics keeps each topic's newest message (nodes/runtime/transport.py).
+
+Before, the newest message of *any* topic superseded the rest: a console subscribing to the lights'
+session, state and end on one port lost the SessionStart to the LightState right behind it.
+"""
+
+import time
+
+import numpy as np
+import zmq
+
+from lightstage.messages.types import Log
+from lightstage.messages.wire import encode, new_pub_id
+from lightstage.nodes.runtime.transport import Counters, SeqTracker, Subscription
+from lightstage.nodes.runtime.wiring import SubWiring
+
+
+def test_each_topic_keeps_its_newest_message(tmp_path):
+    ctx = zmq.Context()
+    pub = ctx.socket(zmq.PUB)
+    endpoint = f"ipc://{tmp_path}/pub"
+    pub.bind(endpoint)
+    counters = Counters()
+    sub = Subscription(ctx, SubWiring("topics", ["a/log", "b/log"], "latest", publishers={"src": endpoint}),
+                       subscriber="console", hwm=100, counters=counters, tracker=SeqTracker())
+    time.sleep(0.3)  # the slow joiner
+    pid = new_pub_id()
+    sent = [("a/log", "only a"), ("b/log", "b 1"), ("b/log", "b 2"), ("b/log", "b 3")]
+    for seq, (topic, text) in enumerate(sent):
+        pub.send_multipart(encode(topic, Log(level="info", event="e", text=text, fields={}, capture_ns=seq),
+                                  seq=seq, source="src", pub_id=pid))
+    time.sleep(0.3)
+    got = sub.receive(lambda *a: None)
+    assert [(m.topic, msg.text) for msg, m in got] == [("a/log", "only a"), ("b/log", "b 3")]
+    assert counters["b/log"].superseded == 2 and counters["a/log"].superseded == 0
+    sub.close()
+    pub.close(0)
+    ctx.term()
