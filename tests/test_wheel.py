@@ -64,6 +64,7 @@ def test_wheel_has_one_top_level_name_and_the_launch_files(wheel):
     shipped = {n.removeprefix("lightstage/launch/") for n in names if n.startswith("lightstage/launch/")}
     assert shipped == {p.name for p in (ROOT / "launch").glob("*.yaml")}
     assert "lightstage/messages/RECORDING.md" in names  # docs the CLI points at
+    assert "lightstage/nodes/console/page.html" in names  # what the console serves
 
 
 def test_installed_wheel_imports_nothing_from_the_checkout(venv, tmp_path):

@@ -15,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-VERBS = ["launch", "node", "topic", "capture", "bag", "console", "process", "render", "report", "calibrate", "demo"]
+VERBS = ["launch", "node", "topic", "capture", "bag", "console", "process", "batch", "render", "report", "calibrate", "demo"]
 
 
 def _version() -> str:

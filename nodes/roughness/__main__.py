@@ -11,18 +11,15 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from lightstage.messages.rig import RigError, load_rig
 from lightstage.messages.types import Maps, SeparatedFrame, SessionEnd, SessionStart
 from lightstage.nodes.runtime import NodeLogic, main
 from lightstage.nodes.runtime.machine import Driver, Tick
 from . import collect as co
-from .pipeline import SessionInfo, process, program_and_lut
+from .pipeline import SessionInfo, process, program_and_lut, session_info
 from .spec import SPEC
 
 PROGRESS_PERIOD_S = 2.0
-
 
 class RoughnessNode(NodeLogic):
     def on_start(self):
@@ -110,18 +107,7 @@ class RoughnessNode(NodeLogic):
         self.ctx.run_in_background(work, done)
 
     def _session_info(self, job: co.Compute) -> SessionInfo:
-        session, camera, start = job.session, job.camera, job.start
-        any_f = next(iter(job.frames.values()))
-        cal = start.calibration
-        balance = self.rig.channel_balance() if self.rig else cal.get("channel_balance")
-        return SessionInfo(session=session, camera=camera, layout=job.layout, patterns=tuple(start.patterns),
-                           bit_depth=start.bit_depth, K=np.asarray(any_f.intrinsics).reshape(3, 3),
-                           pose=np.asarray(any_f.pose).reshape(4, 4), noise=dict(any_f.noise), units=any_f.units,
-                           extra={"scene": start.scene, "calibration": cal, "backend": start.backend,
-                                  "rig": self.rig.describe() if self.rig else cal.get("rig") or {}},
-                           distortion=list(getattr(any_f, "distortion", []) or []),
-                           decode_layout=self.rig.layout() if self.rig else None,
-                           channel_balance=balance if isinstance(balance, list) else None)
+        return session_info(job.start, job.layout, job.camera, job.frames, self.rig)
 
     def _finish(self, info: SessionInfo, outcome, error: BaseException | None, took_s: float) -> dict:
         session, camera = info.session, info.camera
@@ -173,7 +159,6 @@ class RoughnessNode(NodeLogic):
         c = self.collector
         return {"computed": c.computed, "collecting": len(c.frames), "early": len(c.early),
                 "unknown_session": c.unknown}
-
 
 if __name__ == "__main__":
     main(SPEC, RoughnessNode)

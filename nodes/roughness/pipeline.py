@@ -41,6 +41,23 @@ class SessionInfo:
     emission: np.ndarray | None = None
 
 
+def session_info(start, layout: Layout, camera: str, frames: dict, rig=None) -> SessionInfo:
+    """The SessionInfo of one camera's session from its SessionStart and separated frames (the roughness
+    node's and ``lightstage batch``'s): geometry, noise and units from the frames, calibration and scene from
+    the start; ``rig`` (a ``messages.rig.Rig``) decodes on its measured layout instead."""
+    any_f = next(iter(frames.values()))
+    cal = start.calibration
+    balance = rig.channel_balance() if rig else cal.get("channel_balance")
+    return SessionInfo(session=start.session, camera=camera, layout=layout, patterns=tuple(start.patterns),
+                       bit_depth=start.bit_depth, K=np.asarray(any_f.intrinsics).reshape(3, 3),
+                       pose=np.asarray(any_f.pose).reshape(4, 4), noise=dict(any_f.noise), units=any_f.units,
+                       extra={"scene": start.scene, "calibration": cal, "backend": start.backend,
+                              "rig": rig.describe() if rig else cal.get("rig") or {}},
+                       distortion=list(getattr(any_f, "distortion", []) or []),
+                       decode_layout=rig.layout() if rig else None,
+                       channel_balance=balance if isinstance(balance, list) else None)
+
+
 _PROGRAMS: dict[tuple, tuple] = {}
 
 
