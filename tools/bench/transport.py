@@ -36,10 +36,13 @@ SIZES = {
 }
 
 
-def _raw_receiver(endpoint: str, count: int, out: mp.Queue) -> None:
+def _raw_receiver(endpoint: str, count: int, out: mp.Queue, curve: tuple | None = None) -> None:
     ctx = zmq.Context()
     s = ctx.socket(zmq.PULL)
     s.setsockopt(zmq.RCVHWM, 8)
+    if curve is not None:  # the receiver is the CURVE server: its secret key; clients must know its public one
+        s.curve_server = True
+        s.curve_publickey, s.curve_secretkey = curve[0], curve[1]
     s.bind(endpoint)
     out.put("bound")
     first = last = None
@@ -56,12 +59,15 @@ def _raw_receiver(endpoint: str, count: int, out: mp.Queue) -> None:
     ctx.term()
 
 
-def _raw_sender(endpoint: str, count: int, size: dict) -> None:
+def _raw_sender(endpoint: str, count: int, size: dict, curve: tuple | None = None) -> None:
     from lightstage.nodes.synthetic_source.__main__ import synthetic_image
     img = synthetic_image(size["width"], size["height"], size["channels"], size["dtype"])
     ctx = zmq.Context()
     s = ctx.socket(zmq.PUSH)
     s.setsockopt(zmq.SNDHWM, 8)
+    if curve is not None:
+        s.curve_serverkey = curve[0]
+        s.curve_publickey, s.curve_secretkey = zmq.curve_keypair()
     s.connect(endpoint)
     header = b"x" * 400  # about the size of a Frame header
     for i in range(count):
@@ -71,14 +77,14 @@ def _raw_sender(endpoint: str, count: int, size: dict) -> None:
     ctx.term()
 
 
-def run_raw(size: dict, count: int) -> dict:
+def run_raw(size: dict, count: int, endpoint: str = "", curve: tuple | None = None) -> dict:
     with tempfile.TemporaryDirectory() as d:
-        endpoint = f"ipc://{d}/raw"
+        endpoint = endpoint or f"ipc://{d}/raw"
         q: mp.Queue = mp.Queue()
-        rx = mp.Process(target=_raw_receiver, args=(endpoint, count, q))
+        rx = mp.Process(target=_raw_receiver, args=(endpoint, count, q, curve))
         rx.start()
         assert q.get(timeout=10) == "bound"
-        tx = mp.Process(target=_raw_sender, args=(endpoint, count, size))
+        tx = mp.Process(target=_raw_sender, args=(endpoint, count, size, curve))
         tx.start()
         res = q.get(timeout=300)
         tx.join(30)
@@ -110,6 +116,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=0, help="frames per run (default: about 1.5 GB per run)")
     ap.add_argument("--repeats", type=int, default=9, help="alternating runs of each (the machine is noisy)")
+    ap.add_argument("--curve", action="store_true", help="also: CURVE-encrypted against plain tcp, 24 MB frames")
     args = ap.parse_args(argv)
     result = {"benchmark": "transport", "sizes": {}}
     for name, size in SIZES.items():
@@ -137,7 +144,36 @@ def main(argv=None) -> None:
               f"ratio of medians {entry['ratio']:.3f} (per repeat {entry['ratios']})  drops {drops}",
               file=sys.stderr)
     result["meets_target"] = all(e["meets_target"] for e in result["sizes"].values())
+    if args.curve:
+        result["curve"] = curve_cost(args.repeats, args.frames)
     print(json.dumps(result))
+
+
+def curve_cost(repeats: int, frames: int) -> dict:
+    """What ZeroMQ CURVE (encryption + authentication) costs on 24 MB frames against plain tcp: raw pyzmq
+    PUSH/PULL over loopback tcp, alternating, ratio of the medians."""
+    import socket
+    size = SIZES["12mp_mono16"]
+    nbytes = size["width"] * size["height"] * size["channels"] * np.dtype(size["dtype"]).itemsize
+    count = frames or max(10, int(0.6e9 / nbytes))
+    plain, curve = [], []
+    for i in range(repeats):
+        for label, keys, out in (("plain", None, plain), ("curve", zmq.curve_keypair(), curve)):
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", 0))
+                port = s.getsockname()[1]
+            w = run_raw(size, count, endpoint=f"tcp://127.0.0.1:{port}", curve=keys)
+            out.append(w["bytes"] / w["elapsed_s"])
+        print(f"curve        repeat {i + 1}: plain tcp {plain[-1] / 1e6:8.1f} MB/s  CURVE {curve[-1] / 1e6:8.1f} MB/s"
+              f"  ratio {curve[-1] / plain[-1]:.3f}", file=sys.stderr)
+    entry = {"frame_bytes": nbytes, "frames_per_run": count, "repeats": repeats,
+             "plain_tcp_MBps": round(statistics.median(plain) / 1e6, 1),
+             "curve_MBps": round(statistics.median(curve) / 1e6, 1),
+             "ratio": round(statistics.median(curve) / statistics.median(plain), 3),
+             "ratios": [round(c / p, 3) for c, p in zip(curve, plain)]}
+    print(f"curve        median: plain tcp {entry['plain_tcp_MBps']:8.1f} MB/s  CURVE {entry['curve_MBps']:8.1f} MB/s  "
+          f"ratio of medians {entry['ratio']:.3f}", file=sys.stderr)
+    return entry
 
 
 if __name__ == "__main__":
