@@ -169,7 +169,8 @@ class CameraNode(NodeLogic):
             return None
 
         def done(black, error) -> None:
-            self.preparing = None
+            if self.preparing is not None and self.preparing["session"] == start.session:
+                self.preparing = None  # (a later session's preparation, queued behind this one, goes on)
             detail = ""
             if isinstance(error, (CaptureFailed, CameraUnavailable, ValueError, KeyError)):
                 detail = f"cannot prepare for session {start.session}: {error}"
@@ -185,9 +186,10 @@ class CameraNode(NodeLogic):
                 self.ctx.log.info("camera.session", f"prepared for session {start.session} in "
                                   f"{time.monotonic() - t0:.2f} s", session=start.session)
             self._ready_notice(start.session, detail)
-            held, self._held = self._held, []
-            for state in held:
-                self.on_message("state", state, None)
+            if self.preparing is None:
+                held, self._held = self._held, []
+                for state in held:
+                    self.on_message("state", state, None)
 
         self.ctx.run_in_background(work, done)
 
