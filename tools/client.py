@@ -5,15 +5,14 @@ Used by the CLI verbs (``node``, ``topic``, ``capture``), the demo and tests.
 
 from __future__ import annotations
 
-import itertools
 import sys
 import time
 from typing import Iterator
 
 import zmq
 
-from lightstage.messages.control import QUERY_TOPIC, Query, QueryReply, decode_control, encode_control, plain
-from lightstage.messages.wire import DecodeError, Message, Meta, decode, new_pub_id
+from lightstage.messages.wire import DecodeError, Message, Meta, decode
+from lightstage.nodes.runtime.query import QueryClient, QueryFailed
 from lightstage.tools.launch.registry import RunDirError, running_graphs
 
 
@@ -68,28 +67,14 @@ class GraphClient:
     def __init__(self, graph_id: str | None = None, info: dict | None = None, needs: str | None = None):
         self.info = info or find_graph(graph_id, needs)
         self.zctx = zmq.Context.instance()
-        self._pub_id = new_pub_id()
-        self._seq = itertools.count()
+        self._query = QueryClient(self.info["query"], "client", self.zctx)
 
     def request(self, op: str, timeout_s: float = 5.0, **kw):
         """One Query to the launcher (``messages/control.py``); its result, or GraphError with the reason."""
-        sock = self.zctx.socket(zmq.REQ)
-        sock.setsockopt(zmq.LINGER, 0)
-        sock.connect(self.info["query"])
         try:
-            sock.send_multipart(encode_control(Query(op=op, args=plain(kw)), source="client", pub_id=self._pub_id,
-                                               seq=next(self._seq), topic=QUERY_TOPIC))
-            if not sock.poll(int(timeout_s * 1000)):
-                raise GraphError(f"launcher did not answer {op!r} within {timeout_s:.0f} s")
-            try:
-                reply, _ = decode_control(sock.recv_multipart(copy=False), (QueryReply,), topic=QUERY_TOPIC)
-            except DecodeError as exc:
-                raise GraphError(f"unreadable answer from the launcher: {exc}") from None
-        finally:
-            sock.close()
-        if not reply.ok:
-            raise GraphError(reply.error or f"{op} failed")
-        return reply.result
+            return self._query.request(op, timeout_s=timeout_s, **kw)
+        except QueryFailed as exc:
+            raise GraphError(str(exc)) from None
 
     def wait_ready(self, timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -100,8 +85,10 @@ class GraphClient:
         raise GraphError(f"graph not ready after {timeout_s:.0f} s")
 
     def command(self, node: str, name: str, args: dict | None = None, timeout_s: float = 30.0):
-        return self.request("command", timeout_s=timeout_s + 1.0, node=node, name=name, args=args or {},
-                            node_timeout_s=timeout_s)
+        try:
+            return self._query.command(node, name, args, timeout_s=timeout_s)
+        except QueryFailed as exc:
+            raise GraphError(str(exc)) from None
 
     def attachment(self):
         """This graph as an :class:`~tools.launch.graph.AttachedGraph`: its topics and their publishers."""

@@ -23,13 +23,27 @@ def test_each_topic_keeps_its_newest_message(tmp_path):
     counters = Counters()
     sub = Subscription(ctx, SubWiring("topics", ["a/log", "b/log"], "latest", publishers={"src": endpoint}),
                        subscriber="console", hwm=100, counters=counters, tracker=SeqTracker())
-    time.sleep(0.3)  # the slow joiner
     pid = new_pub_id()
-    sent = [("a/log", "only a"), ("b/log", "b 1"), ("b/log", "b 2"), ("b/log", "b 3")]
-    for seq, (topic, text) in enumerate(sent):
+    seq = 0
+
+    def send(topic, text):
+        nonlocal seq
         pub.send_multipart(encode(topic, Log(level="info", event="e", text=text, fields={}, capture_ns=seq),
                                   seq=seq, source="src", pub_id=pid))
-    time.sleep(0.3)
+        seq += 1
+
+    deadline = time.monotonic() + 20
+    while not sub.receive(lambda *a: None):  # the slow joiner: until a probe arrives, however loaded the machine
+        assert time.monotonic() < deadline, "the subscription never joined"
+        send("a/log", "probe")
+        time.sleep(0.05)
+    time.sleep(0.1)
+    sub.receive(lambda *a: None)  # the probes still on their way
+    counters["a/log"].superseded = 0
+    for topic, text in [("a/log", "only a"), ("b/log", "b 1"), ("b/log", "b 2"), ("b/log", "b 3")]:
+        send(topic, text)
+    assert sub.socket.poll(20_000), "nothing arrived"
+    time.sleep(0.3)  # all four queued at the socket before one receive()
     got = sub.receive(lambda *a: None)
     assert [(m.topic, msg.text) for msg, m in got] == [("a/log", "only a"), ("b/log", "b 3")]
     assert counters["b/log"].superseded == 2 and counters["a/log"].superseded == 0
