@@ -137,7 +137,10 @@ class Logger:
         else:
             extra = " ".join(f"{k}={_fmt(v)}" for k, v in fields.items())
             line = f"{stamp} {level.upper():7s} [{self.name}] {event}: {text}" + (f" ({extra})" if extra else "")
-        print(line, file=sys.stderr, flush=True)
+        # one write per record: the launcher and its nodes share the terminal or log file, unbuffered
+        # (PYTHONUNBUFFERED), and print() would write the newline apart, letting another process's record in
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
         if self.sink is not None:
             self.sink(level, event, text, fields)
 
