@@ -8,7 +8,6 @@ these ops and frames are the same in it."""
 import asyncio
 import base64
 import json
-import socket
 import struct
 import time
 
@@ -20,6 +19,7 @@ from lightstage.messages.patterns import pattern_set
 from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
 from lightstage.nodes.camera.sim.scenes import SimCamera
 from tests.conftest import ROOT
+from lightstage.tools.console_screenshot import free_port
 from lightstage.tools.verbs.capture import capture
 
 GRAPH = """\
@@ -31,12 +31,6 @@ nodes:
     type: foxglove_bridge
     params: {{port: {port}, topics: ["cam0/frames", "lights/state", "lights/session"]}}
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def message_class(schema_b64: str, name: str):
