@@ -47,6 +47,11 @@ def drive(port: int, screenshot: Path, timeout_s: float = 90.0) -> dict:
             page.wait_for_function("document.getElementById('conn').textContent === 'live'")
             seen["nodes"] = sorted(page.locator("#nodes tbody tr").evaluate_all(
                 "rows => rows.map(r => r.dataset.node)"))
+            # the console hears the light controller (its own Stats count lights/stats coming in): its
+            # latest-mode subscriptions have joined, so the session started next is not missed
+            page.wait_for_function("[...document.querySelectorAll('#rates tbody tr')].some(r => "
+                                   "r.cells[0].textContent === 'console' && r.cells[1].textContent === 'lights/stats')",
+                                   timeout=timeout_s * 1000)
             sessions = []
             for _ in range(2):  # a second session: the previews must follow it
                 page.click("#start")

@@ -80,7 +80,15 @@ def test_bridge_serves_frames_as_raw_images_and_state_as_json(launch, tmp_path):
     port = free_port()
     la = launch(GRAPH.format(launch=ROOT / "launch", out=tmp_path / "maps", port=port))
     client = la.wait_ready(60)
-    assert capture(client, timeout_s=120)["status"] == "complete"  # the first: the bridge creates its channels
+    # sessions until the bridge has made its channels (a latest-mode subscriber may join after the first)
+    deadline = time.monotonic() + 60
+    while True:
+        assert capture(client, timeout_s=120)["status"] == "complete"
+        time.sleep(1.2)  # a Stats period
+        bridge = {n["name"]: n for n in client.request("nodes")}["bridge"]
+        if ((bridge.get("stats") or {}).get("extra") or {}).get("channels", 0) >= 3:
+            break
+        assert time.monotonic() < deadline, bridge
     sessions = []
     got = asyncio.run(watch(port, {"cam0/frames", "cam0/frames/meta", "lights/state"},
                             lambda: sessions.append(capture(client, wait=False)["session"]), 6, 90))
