@@ -122,7 +122,7 @@ def simulate_lobes(program: PatternProgram, directions: np.ndarray, weights: np.
     out = _decoded(program, R)
     if not shape:
         return out
-    E, r = out["E"], out["r"]
+    r = out["r"]
     Ra = R * weights
     with np.errstate(divide="ignore", invalid="ignore"):
         true = {q: (Ra @ MOMENT_FUNCTIONS[q](directions)) / Ra.sum(-1) for q in ("q0", "q1", "q2", "q-1", "q-2")}

@@ -12,7 +12,6 @@ import struct
 import time
 
 import numpy as np
-import pytest
 
 from lightstage.messages.layouts import even_layout
 from lightstage.messages.patterns import pattern_set

@@ -6,7 +6,6 @@ session, state and end on one port lost the SessionStart to the LightState right
 
 import time
 
-import numpy as np
 import zmq
 
 from lightstage.messages.types import Log

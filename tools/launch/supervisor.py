@@ -316,7 +316,7 @@ class Supervisor:
                 self._send_control(p, GraphReady())
             unhealthy = {n: p.health[1] for n, p in sorted(self.procs.items()) if not p.health[0]}
             say("ready", f"graph ready: {len(self.procs)} nodes, query endpoint {self.graph.query}"
-                + (f"; not able to work: " + "; ".join(f"{n} ({why})" for n, why in unhealthy.items())
+                + ("; not able to work: " + "; ".join(f"{n} ({why})" for n, why in unhealthy.items())
                    if unhealthy else ""), "warning" if unhealthy else "info")
 
     def _broadcast(self, msg, but: str = "") -> None:
