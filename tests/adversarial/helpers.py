@@ -134,6 +134,26 @@ def chunk_with(path: Path, *want: bytes) -> tuple[int, int]:
     raise AssertionError(f"no chunk holds {want!r}")
 
 
+def chunk_holding_topic(path: Path, topic: str) -> int:
+    """Offset of the first chunk record holding a message on ``topic`` (compressed chunks too)."""
+    from lightstage.messages.recording import _channel, _chunk_records
+    data = memoryview(path.read_bytes())
+    channels = {}
+    for pos, op, n in records(path):
+        body = data[pos + 9:pos + 9 + n]
+        if op == 0x04:
+            cid, name, _enc, _meta = _channel(body)
+            channels[cid] = name
+        elif op == 0x06:
+            for inner_op, inner in _chunk_records(body, f"@{pos}"):
+                if inner_op == 0x04:
+                    cid, name, _enc, _meta = _channel(inner)
+                    channels[cid] = name
+                elif inner_op == 0x05 and channels.get(struct.unpack_from("<H", inner, 0)[0]) == topic:
+                    return pos
+    raise AssertionError(f"no chunk holds a message on {topic!r}")
+
+
 def copy(src: Path, dst: Path) -> Path:
     dst.parent.mkdir(parents=True, exist_ok=True)
     shutil.copy(src, dst)

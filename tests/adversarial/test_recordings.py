@@ -15,7 +15,7 @@ import pytest
 from lightstage.messages.recording import open_recording, recover
 from lightstage.nodes.recorder.writer import RecordingWriter
 from lightstage.nodes.roughness.mapfiles import read_maps
-from tests.adversarial.helpers import Graph, chunk_with, cli, copy, record_session, records
+from tests.adversarial.helpers import Graph, chunk_holding_topic, chunk_with, cli, copy, record_session, records
 from tests.adversarial.registry import case
 from tests.conftest import ROOT
 
@@ -109,7 +109,9 @@ def test_frame_pixels_flipped(recorded, tmp_path):
 def test_truncated_at_90_percent(recorded, tmp_path):
     bag = copy(recorded["file"], tmp_path / "t.mcap")
     data = bag.read_bytes()
-    bag.write_bytes(data[:int(len(data) * 0.9)])
+    # the recorder stores messages as they arrive: the SessionEnd may come before the last frames, so cut
+    # before its chunk when that lies earlier (seen in CI: the end survived, frames were lost instead)
+    bag.write_bytes(data[:min(int(len(data) * 0.9), chunk_holding_topic(bag, "lights/end"))])
     proc = info(bag)
     assert proc.returncode == 0 and "no index" in proc.stdout, proc.stdout
     rc, out, folder = replay(bag, tmp_path)

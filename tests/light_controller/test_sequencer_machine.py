@@ -12,6 +12,7 @@ from hypothesis import given, settings, strategies as st
 
 from lightstage.nodes.light_controller import sequencer as sq
 from lightstage.nodes.runtime.machine import Log, Tick
+from lightstage.nodes.runtime.node import LEVELS
 
 STEPS = (("cross", "full"), ("parallel", "full"))  # two steps: one to advance from, one to finish on
 CAMS = ("cam0", "cam1")
@@ -304,7 +305,7 @@ def test_random_event_sequences_keep_the_invariants(seq):
             if isinstance(a, sq.Show):
                 acts += m.handle(sq.Shown(int(now * 1e9)), now)
         for a in acts:
-            assert not isinstance(a, (Log,)) or a.level in ("info", "warning", "error")
+            assert not isinstance(a, (Log,)) or a.level in LEVELS
             if isinstance(a, sq.PublishStart):
                 started += 1
                 assert ended == started - 1, "a session starts only after the previous one ended"
