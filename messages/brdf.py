@@ -28,6 +28,10 @@ shift and the lobe integral move across it.
 
 Diffuse: Lambert, f_d = rho_d / pi.
 
+:func:`led_responses` evaluates the whole model per pixel and LED (distant
+lights): the simulator's renderer and the console's validation rendering both
+render maps through it.
+
 Every function is vectorised over numpy arrays (any float dtype); cosines
 are clipped so that light below the horizon (n.l <= 0) or a view below it
 contributes zero.
@@ -194,3 +198,31 @@ def diffuse_cos(l, n):
 def reflect(v, n):
     """Mirror direction of ``v`` about ``n``: 2 (n.v) n - v."""
     return 2.0 * np.sum(n * v, axis=-1, keepdims=True) * n - v
+
+
+def led_responses(n, v, t, m1, m2, rho_s, dirs, *, ior=1.5, anisotropic=True, dtype=np.float32):
+    """Per-LED diffuse (cos/pi) and specular (rho_s f_s cos) responses of P pixels: two (P, n_dirs) arrays.
+
+    ``dirs`` is (n_dirs, 3), the same for every pixel (distant lights), or (P, n_dirs, 3), per pixel.
+    ``ior``: one index, or one per pixel (P, 1).
+    """
+    n, v, t = (np.asarray(a, dtype=dtype) for a in (n, v, t))
+    L = np.asarray(dirs, dtype=dtype)
+    dot = (lambda a: a @ L.T) if L.ndim == 2 else (lambda a: np.einsum("pc,pnc->pn", a, L))
+    nl = dot(n)
+    vl = dot(v)
+    nv = np.sum(n * v, -1, keepdims=True)
+    inv = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * vl, 1e-12))
+    nh = (nl + nv) * inv
+    vh = (vl + 1.0) * inv
+    if anisotropic:
+        b = np.cross(n, t)
+        ht = (dot(t) + np.sum(t * v, -1, keepdims=True)) * inv
+        hb = (dot(b) + np.sum(b * v, -1, keepdims=True)) * inv
+        spec = torrance_sparrow_cos(nl, nv, nh, vh, m1[:, None].astype(dtype), m2[:, None].astype(dtype), ht, hb,
+                                    ior=ior)
+    else:
+        spec = torrance_sparrow_cos(nl, nv, nh, vh, m1[:, None].astype(dtype), ior=ior)
+    spec *= np.asarray(rho_s, dtype=dtype)[:, None]
+    diff = np.maximum(nl, 0.0) * dtype(1.0 / np.pi)
+    return diff, spec.astype(dtype, copy=False)

@@ -70,6 +70,10 @@ def drive(port: int, screenshot: Path, timeout_s: float = 90.0) -> dict:
                                    ".some(c => c.textContent.includes(s))", arg=sessions[-1],
                                    timeout=timeout_s * 1000)
             seen["maps"] = sorted(page.locator("figure.map").evaluate_all("fs => fs.map(f => f.dataset.map)"))
+            page.wait_for_selector("figure.validation", timeout=timeout_s * 1000)
+            seen["validation"] = page.locator("figure.validation").first.evaluate(
+                "f => ({status: f.dataset.status, images: [...f.querySelectorAll('img')].map(i => i.dataset.kind),"
+                " rmse: (f.querySelector('.rmse') || {}).textContent || ''})")
             seen["session"] = page.locator("#session").inner_text()
             seen["pattern"] = page.locator("#pattern").inner_text()
             time.sleep(0.5)  # one more update: the last frame's preview

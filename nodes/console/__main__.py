@@ -9,15 +9,18 @@ from collections import deque
 
 import numpy as np
 
-from lightstage.messages.types import Frame, LightState, Log, Maps, SessionEnd, SessionStart, Stats
+from lightstage.messages.layouts import Layout
+from lightstage.messages.patterns import PatternError, compile_program
+from lightstage.messages.types import Frame, LightState, Log, Maps, SeparatedFrame, SessionEnd, SessionStart, Stats
 from lightstage.nodes.runtime import NodeLogic, main
-from . import view
+from . import validation, view
 from .launcher import Launcher, LauncherError
 from .spec import SPEC
 from .web import WebServer
 
 MAP_PREVIEWS = ("specular_normal", "diffuse_albedo", "beckmann_m", "confidence")
 NODES_EVERY_S = 1.0
+SESSIONS_KEPT = 4  # sessions whose lights the validation rendering may still need (maps come after the end)
 
 
 class ConsoleNode(NodeLogic):
@@ -30,6 +33,8 @@ class ConsoleNode(NodeLogic):
         self.sphere: list = []
         self.maps: dict[str, Maps] = {}
         self.map_previews: dict[str, tuple[int, dict]] = {}
+        self.photos: dict[str, SeparatedFrame] = {}  # camera -> its newest photograph of the validation pattern
+        self.lights: dict[str, tuple] = {}  # session -> (LED directions, emission of the validation pattern)
         self.logs: deque = deque(maxlen=80)
         self.stats: dict[str, tuple[float, dict]] = {}
         self.rates: dict[str, dict] = {}
@@ -65,6 +70,10 @@ class ConsoleNode(NodeLogic):
                 self.session = {"id": msg.session, "pattern_set": msg.pattern_set, "cameras": list(msg.cameras),
                                 "status": "running", "reason": ""}
                 self.sphere = view.sphere_points(np.asarray(msg.layout["directions"], float).reshape(-1, 3))
+                self._note_lights(msg)
+            elif isinstance(msg, SeparatedFrame):
+                if msg.pattern == self.params["validation_pattern"]:
+                    self.photos[msg.camera] = msg
             elif isinstance(msg, SessionEnd):
                 if self.session.get("id") == msg.session:
                     self.session.update(status=msg.status, reason=msg.reason)
@@ -77,6 +86,22 @@ class ConsoleNode(NodeLogic):
                 prev = self.stats.get(meta.source)
                 self.stats[meta.source] = (msg.period_s, dict(msg.topics))
                 self.rates[meta.source] = view.rates(prev[1] if prev else None, msg.topics, msg.period_s)
+
+    def _note_lights(self, start: SessionStart) -> None:
+        """What the validation pattern emits in this session (the layout's nominal emission)."""
+        pattern = self.params["validation_pattern"]
+        if not pattern or pattern not in start.patterns:
+            return
+        try:
+            layout = Layout.from_dict(start.layout)
+            program = compile_program(layout, start.patterns, start.bit_depth)
+        except (PatternError, ValueError, KeyError) as exc:
+            self.ctx.log.warning("console.validation", f"session {start.session}: no validation rendering: {exc}",
+                                 session=start.session)
+            return
+        self.lights[start.session] = (layout.directions, program.emission[program.index(pattern)])
+        while len(self.lights) > SESSIONS_KEPT:
+            self.lights.pop(next(iter(self.lights)))
 
     def on_stop(self):
         if getattr(self, "server", None) is not None:
@@ -98,7 +123,7 @@ class ConsoleNode(NodeLogic):
             except LauncherError as exc:
                 self.error = str(exc)
         with self.lock:
-            frames, maps = dict(self.frames), dict(self.maps)
+            frames, maps, photos, lights = dict(self.frames), dict(self.maps), dict(self.photos), dict(self.lights)
             out = {"nodes": self.nodes, "rates": dict(self.rates), "session": dict(self.session),
                    "state": dict(self.state), "sphere": self.sphere, "log": list(self.logs)[-40:],
                    "error": self.error, "commands": bool(self.params["query"])}
@@ -114,15 +139,38 @@ class ConsoleNode(NodeLogic):
         out["cameras"] = cameras
         shown = {}
         for cam, m in sorted(maps.items()):
+            photo = photos.get(cam)
+            photo = photo if photo is not None and photo.session == m.session else None
+            key = (id(m), id(photo))
             cached = self.map_previews.get(cam)
-            if cached is None or cached[0] != id(m):
-                cached = self.map_previews[cam] = (id(m), {
+            if cached is None or cached[0] != key:
+                cached = self.map_previews[cam] = (key, {
                     "session": m.session, "complete": m.complete,
                     "maps": {name: view.map_preview(name, m.maps[name], width) for name in MAP_PREVIEWS
-                             if name in m.maps}})
+                             if name in m.maps},
+                    "validation": self._validation(m, photo, lights.get(m.session), width)})
             shown[cam] = cached[1]
         out["maps"] = shown
         return out
+
+    def _validation(self, maps: Maps, photo: SeparatedFrame | None, lights, width: int) -> dict:
+        """The maps rendered under the validation pattern beside its photograph, or why not."""
+        pattern = self.params["validation_pattern"]
+        if not pattern:
+            return {"status": "off"}
+        if lights is None:
+            return {"status": f"the session has no pattern {pattern!r} (or its start was not seen)"}
+        if photo is None:
+            return {"status": f"no photograph of pattern {pattern!r} of this session reached the console"}
+        try:
+            numbers, images = validation.validate(maps.maps, photo.diffuse, photo.specular, photo.intrinsics,
+                                                  photo.pose, photo.distortion, *lights, width)
+        except (KeyError, ValueError) as exc:
+            self.ctx.log.warning("console.validation", f"session {maps.session} camera {maps.camera}: no "
+                                 f"validation rendering: {exc}", session=maps.session, camera=maps.camera)
+            return {"status": f"cannot render these maps: {exc}"}
+        return {"status": "ok", "pattern": pattern, "units": photo.units, **numbers,
+                "images": {k: view.png_b64(v) for k, v in images.items()}}
 
     def command(self, cmd: dict) -> dict:
         op = cmd.get("op")

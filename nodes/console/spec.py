@@ -9,8 +9,10 @@ SPEC = NodeSpec(
                       maximum=65535),
         "query": Param("str", "", "the launcher's query endpoint, for node status and session commands "
                        "(`lightstage console` sets it; empty: view only)"),
-        "topics": Param("list", ["*/frames", "lights/session", "lights/state", "lights/end", "maps", "*/log",
-                                 "*/stats"], "topics or globs to show"),
+        "topics": Param("list", ["*/frames", "separated", "lights/session", "lights/state", "lights/end", "maps",
+                                 "*/log", "*/stats"], "topics or globs to show"),
+        "validation_pattern": Param("str", "x", "the pattern whose photograph the maps are rendered beside "
+                                    "(a pattern of the session; empty: no validation rendering)"),
         "preview_px": Param("int", 320, "width of the live previews (pixels)", minimum=32, maximum=2048),
         "update_hz": Param("float", 4.0, "updates per second sent to each page", minimum=0.2, maximum=30.0),
     },

@@ -16,7 +16,7 @@ SATURATED = 0.98  # of the white level: shown red in the preview
 HISTOGRAM_BINS = 64
 
 
-def _png_b64(rgb8: np.ndarray) -> str:
+def png_b64(rgb8: np.ndarray) -> str:
     import cv2
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb8[..., ::-1]))
     if not ok:
@@ -44,7 +44,7 @@ def frame_preview(image: np.ndarray, black: float, white: float, width: int) -> 
     rgb = srgb_encode(lin if lin.ndim == 3 else np.repeat(lin[..., None], 3, axis=-1))
     rgb8 = np.rint(np.clip(rgb, 0, 1) * 255).astype(np.uint8)
     rgb8[sat] = (255, 0, 0)
-    return {"png": _png_b64(rgb8), "histogram": hist.tolist(), "saturated": float(sat.mean()),
+    return {"png": png_b64(rgb8), "histogram": hist.tolist(), "saturated": float(sat.mean()),
             "width": int(image.shape[1]), "height": int(image.shape[0])}
 
 
@@ -63,7 +63,7 @@ def map_preview(name: str, arr: np.ndarray, width: int) -> str:
             lo, hi = (np.percentile(fin, [1, 99]) if fin.size else (0.0, 1.0))
             v = (np.nan_to_num(a, nan=lo) - lo) / max(hi - lo, 1e-12)
             v = np.repeat(v[..., None], 3, axis=-1)
-    return _png_b64(np.rint(np.clip(v, 0, 1) * 255).astype(np.uint8))
+    return png_b64(np.rint(np.clip(v, 0, 1) * 255).astype(np.uint8))
 
 
 def sphere_points(directions: np.ndarray) -> list[list[float]]:

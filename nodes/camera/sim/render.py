@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lightstage.messages.brdf import ior_from_f0, torrance_sparrow_cos
+from lightstage.messages.brdf import ior_from_f0, led_responses
 from lightstage.messages.layouts import Layout
 from .scenes import Scene
 
@@ -58,34 +58,6 @@ def scene_ior(scene: Scene):
 
 def _pick(ior, sel):
     return ior if np.isscalar(ior) else ior[sel][:, None]
-
-
-def led_responses(n, v, t, m1, m2, rho_s, dirs, *, ior=1.5, anisotropic=True, dtype=np.float32):
-    """Per-LED diffuse (cos/pi) and specular (rho_s f_s cos) responses of P pixels: two (P, n_dirs) arrays.
-
-    ``dirs`` is (n_dirs, 3), the same for every pixel (distant lights), or (P, n_dirs, 3), per pixel.
-    ``ior``: one index, or one per pixel (P, 1).
-    """
-    n, v, t = (np.asarray(a, dtype=dtype) for a in (n, v, t))
-    L = np.asarray(dirs, dtype=dtype)
-    dot = (lambda a: a @ L.T) if L.ndim == 2 else (lambda a: np.einsum("pc,pnc->pn", a, L))
-    nl = dot(n)
-    vl = dot(v)
-    nv = np.sum(n * v, -1, keepdims=True)
-    inv = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * vl, 1e-12))
-    nh = (nl + nv) * inv
-    vh = (vl + 1.0) * inv
-    if anisotropic:
-        b = np.cross(n, t)
-        ht = (dot(t) + np.sum(t * v, -1, keepdims=True)) * inv
-        hb = (dot(b) + np.sum(b * v, -1, keepdims=True)) * inv
-        spec = torrance_sparrow_cos(nl, nv, nh, vh, m1[:, None].astype(dtype), m2[:, None].astype(dtype), ht, hb,
-                                    ior=ior)
-    else:
-        spec = torrance_sparrow_cos(nl, nv, nh, vh, m1[:, None].astype(dtype), ior=ior)
-    spec *= np.asarray(rho_s, dtype=dtype)[:, None]
-    diff = np.maximum(nl, 0.0) * dtype(1.0 / np.pi)
-    return diff, spec.astype(dtype, copy=False)
 
 
 @dataclass(frozen=True)
