@@ -301,7 +301,9 @@ class CameraNode(NodeLogic):
     def stats_extra(self):
         return {"frames_sent": getattr(self, "frames_sent", 0), "failures": getattr(self, "failures", 0),
                 "stale_states": getattr(self, "stale_states", 0),
-                "available": getattr(self, "available", False), "linearity": getattr(self, "linearity", None) or ""}
+                "available": getattr(self, "available", False), "linearity": getattr(self, "linearity", None) or "",
+                # sim, realtime: photographs computed later than the simulated sensor would have delivered them
+                "late_frames": getattr(getattr(self, "backend", None), "late_frames", 0)}
 
 
 if __name__ == "__main__":

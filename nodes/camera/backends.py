@@ -139,14 +139,25 @@ class SimBackend(CameraBackend):
                           start.scene or {"name": "orange"}, sensor, truth, progress=progress)
 
     def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
+        triggered = time.monotonic()  # the settled state reached the camera: a triggered exposure starts
         rig = getattr(self, "rig", None)
         if rig is None or rig.session != state.session:
             raise CaptureFailed(f"no SessionStart seen for session {state.session!r}")
         img = rig.photograph(state.step, state.attempt, state.pattern, state.polarization, state.levels,
                              exposure_s=exposure_s, bracket=bracket)
         s = rig.sensor
-        return Shot(img, s.exposure_s if exposure_s is None else exposure_s, s.gain, s.black_level, s.white_level,
-                    s.bit_depth, time.time_ns(), s.noise_model(), s.radiance_scale)
+        exposure = s.exposure_s if exposure_s is None else exposure_s
+        if self.params.get("realtime"):
+            # a triggered sensor: this bracket's exposure follows the previous ones, then the readout
+            self._exposed_until = max(triggered, getattr(self, "_exposed_until", 0.0)) + exposure
+            ready = self._exposed_until + self.params.get("readout_s", 0.0)
+            late = time.monotonic() - ready
+            if late > 0:
+                self.late_frames = getattr(self, "late_frames", 0) + 1  # computing took longer than the sensor
+            else:
+                time.sleep(-late)
+        return Shot(img, exposure, s.gain, s.black_level, s.white_level, s.bit_depth, time.time_ns(), s.noise_model(),
+                    s.radiance_scale)
 
     def dark_frame(self) -> np.ndarray:
         rig = getattr(self, "rig", None)

@@ -544,7 +544,9 @@ class NodeRunner(Context):
                 break
             timeout_ms = 200
             if self._timers:
-                timeout_ms = max(0, min(timeout_ms, int((self._timers[0][0] - time.monotonic()) * 1000) + 1))
+                # poll counts whole milliseconds: wake at or before the deadline, then poll without
+                # waiting for the rest of it (a settle time is then kept to ~0.1 ms, not up to 1 ms late)
+                timeout_ms = max(0, min(timeout_ms, int((self._timers[0][0] - time.monotonic()) * 1000)))
             try:
                 events = dict(poller.poll(timeout_ms))
             except zmq.ZMQError as exc:

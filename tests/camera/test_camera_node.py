@@ -73,3 +73,19 @@ def test_the_camera_answers_each_session_start_ready_or_not_and_why():
     (answer,) = ctx.of("notices")
     assert answer.step == FrameNotice.READY and answer.status == "error" and answer.session == "s1"
     assert "no Luxonis OAK device found" in answer.detail
+
+
+def test_a_realtime_sim_camera_delivers_when_a_triggered_sensor_would():
+    ctx = MockContext(SPEC, "cam0")
+    node = CameraNode(ctx, SPEC.resolve_params({"width": 24, "height": 24, "realtime": True, "exposure_s": 0.08,
+                                                "readout_s": 0.02, "exposures": [0.08, 0.04]}))
+    node.on_start()
+    node.on_message("session", start("s1"), None)
+    t0 = time.monotonic()
+    node.on_message("state", state("s1", 0), None)
+    took = time.monotonic() - t0
+    # two brackets exposed one after the other (0.08 + 0.04 s), then the readout (0.02 s); computing a
+    # 24 x 24 photograph takes far less, so no frame was late
+    assert 0.14 <= took < 0.5, took
+    assert [f.exposure_s for f in ctx.of("frames")] == [0.08, 0.04]
+    assert node.stats_extra()["late_frames"] == 0

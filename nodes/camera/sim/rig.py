@@ -75,6 +75,7 @@ class SimTruth:
 
 
 _RENDERED: dict = {}
+_PHOTOGRAPHS: dict = {}  # noise-free photographs of the rendered rig: the same light gives the same picture
 LAZY_ABOVE = 40_000_000  # patterns x rendered pixels beyond which each photograph is rendered when taken
 
 
@@ -103,6 +104,7 @@ class SimRig:
         if key not in _RENDERED:  # sessions of the same rig render the same: once is enough
             options = {k: v for k, v in scene.items() if k != "name"}
             _RENDERED.clear()  # one rig's renderings at a time (they can be large)
+            _PHOTOGRAPHS.clear()
             if progress is not None:
                 progress("scene", 0, 1)
             sc = make_scene(scene.get("name", "orange"), render_cam, **options)
@@ -113,6 +115,7 @@ class SimRig:
                                                        led_radius_deg=sensor.led_radius_deg, lights=self.lights,
                                                        progress=progress))
         self.scene, self.D, self.S = _RENDERED[key]
+        self._rendered_key = key
         self.supersample = self.scene.mask.shape[0] // render_cam.height  # a scene may shade per pixel
         spec = truth.specular_leak if truth is not None and truth.specular_leak is not None else sensor.specular_leak
         diff = truth.diffuse_leak if truth is not None and truth.diffuse_leak is not None else sensor.diffuse_leak
@@ -158,10 +161,19 @@ class SimRig:
                    bracket: int = 0) -> np.ndarray:
         """One photograph; ``exposure_s`` overrides the sensor's (an HDR bracket, seeded apart by ``bracket``)."""
         s = self.sensor
+        exposure_s = s.exposure_s if exposure_s is None else exposure_s
+        if not s.noise:  # deterministic: kept, so a later session's photograph costs what a camera's does
+            key = (self._rendered_key, pattern, polarization, None if levels is None else np.asarray(levels).tobytes(),
+                   exposure_s, s)
+            if key not in _PHOTOGRAPHS:
+                _PHOTOGRAPHS[key] = expose(self.radiance(pattern, polarization, levels), exposure_s=exposure_s,
+                                           gain=s.gain, radiance_scale=s.radiance_scale, black_level=s.black_level,
+                                           bit_depth=s.bit_depth, e_per_dn=s.e_per_dn, read_noise_dn=s.read_noise_dn)
+                _PHOTOGRAPHS[key].flags.writeable = False  # shared by every session's Frame
+            return _PHOTOGRAPHS[key]
         parts = (self.session, self.camera_name, step, attempt) + ((bracket,) if bracket else ())
-        rng = np.random.default_rng(seed_for(*parts)) if s.noise else None
-        return expose(self.radiance(pattern, polarization, levels),
-                      exposure_s=s.exposure_s if exposure_s is None else exposure_s, gain=s.gain,
+        rng = np.random.default_rng(seed_for(*parts))
+        return expose(self.radiance(pattern, polarization, levels), exposure_s=exposure_s, gain=s.gain,
                       radiance_scale=s.radiance_scale, black_level=s.black_level, bit_depth=s.bit_depth,
                       e_per_dn=s.e_per_dn, read_noise_dn=s.read_noise_dn, rng=rng)
 
