@@ -34,7 +34,7 @@ class ConsoleNode(NodeLogic):
         self.maps: dict[str, Maps] = {}
         self.map_previews: dict[str, tuple[int, dict]] = {}
         self.photos: dict[str, SeparatedFrame] = {}  # camera -> its newest photograph of the validation pattern
-        self.lights: dict[str, tuple] = {}  # session -> (LED directions, emission of the validation pattern)
+        self.lights: dict[str, tuple] = {}  # session -> (LED directions, the validation pattern's emission, it)
         self.logs: deque = deque(maxlen=80)
         self.stats: dict[str, tuple[float, dict]] = {}
         self.rates: dict[str, dict] = {}
@@ -72,7 +72,8 @@ class ConsoleNode(NodeLogic):
                 self.sphere = view.sphere_points(np.asarray(msg.layout["directions"], float).reshape(-1, 3))
                 self._note_lights(msg)
             elif isinstance(msg, SeparatedFrame):
-                if msg.pattern == self.params["validation_pattern"]:
+                lights = self.lights.get(msg.session)
+                if lights is not None and msg.pattern == lights[2]:
                     self.photos[msg.camera] = msg
             elif isinstance(msg, SessionEnd):
                 if self.session.get("id") == msg.session:
@@ -88,9 +89,11 @@ class ConsoleNode(NodeLogic):
                 self.rates[meta.source] = view.rates(prev[1] if prev else None, msg.topics, msg.period_s)
 
     def _note_lights(self, start: SessionStart) -> None:
-        """What the validation pattern emits in this session (the layout's nominal emission)."""
+        """The session's validation pattern and what it emits (the layout's nominal emission)."""
         pattern = self.params["validation_pattern"]
-        if not pattern or pattern not in start.patterns:
+        if pattern == "last" and start.patterns:
+            pattern = start.patterns[-1]
+        if pattern == "off" or pattern not in start.patterns:
             return
         try:
             layout = Layout.from_dict(start.layout)
@@ -99,7 +102,7 @@ class ConsoleNode(NodeLogic):
             self.ctx.log.warning("console.validation", f"session {start.session}: no validation rendering: {exc}",
                                  session=start.session)
             return
-        self.lights[start.session] = (layout.directions, program.emission[program.index(pattern)])
+        self.lights[start.session] = (layout.directions, program.emission[program.index(pattern)], pattern)
         while len(self.lights) > SESSIONS_KEPT:
             self.lights.pop(next(iter(self.lights)))
 
@@ -156,15 +159,17 @@ class ConsoleNode(NodeLogic):
     def _validation(self, maps: Maps, photo: SeparatedFrame | None, lights, width: int) -> dict:
         """The maps rendered under the validation pattern beside its photograph, or why not."""
         pattern = self.params["validation_pattern"]
-        if not pattern:
+        if pattern == "off":
             return {"status": "off"}
         if lights is None:
             return {"status": f"the session has no pattern {pattern!r} (or its start was not seen)"}
+        directions, emission, pattern = lights
         if photo is None:
-            return {"status": f"no photograph of pattern {pattern!r} of this session reached the console"}
+            return {"status": f"no photograph of pattern {pattern!r} of this session reached the console (latest-"
+                              "mode delivery keeps each camera's newest: `last` is the pattern it always keeps)"}
         try:
             numbers, images = validation.validate(maps.maps, photo.diffuse, photo.specular, photo.intrinsics,
-                                                  photo.pose, photo.distortion, *lights, width)
+                                                  photo.pose, photo.distortion, directions, emission, width)
         except (KeyError, ValueError) as exc:
             self.ctx.log.warning("console.validation", f"session {maps.session} camera {maps.camera}: no "
                                  f"validation rendering: {exc}", session=maps.session, camera=maps.camera)

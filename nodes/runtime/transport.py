@@ -315,8 +315,9 @@ class Subscription:
         self.socket.connect(new)
 
     def receive(self, on_decode_error: Callable[[str, DecodeError], None]) -> list[tuple[Message, Meta]]:
-        """Messages ready for the handler: one (reliable), or of each topic the newest queued (latest: a port
-        of several topics, a console's, loses no topic's only message to another topic's newer one)."""
+        """Messages ready for the handler: one (reliable), or of each topic and camera the newest queued
+        (latest: a port of several topics, a console's, loses no topic's only message to another topic's newer
+        one, and a topic several cameras share, ``maps`` or ``separated``, no camera's to another's)."""
         out: list[tuple[Message, Meta]] = []
         while True:
             try:
@@ -326,9 +327,9 @@ class Subscription:
             item = self._decode(frames, on_decode_error)
             if item is not None:
                 if self.mode == "latest":
-                    topic = item[1].topic
-                    for i, (_, m) in enumerate(out):
-                        if m.topic == topic:
+                    topic, camera = item[1].topic, getattr(item[0], "camera", None)
+                    for i, (msg, m) in enumerate(out):
+                        if m.topic == topic and getattr(msg, "camera", None) == camera:
                             self.counters[topic].superseded += 1
                             del out[i]
                             break

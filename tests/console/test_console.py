@@ -32,7 +32,7 @@ def test_console_shows_the_graph_starts_a_session_and_shows_previews_and_maps(la
     assert seen["nodes"] == ["cam0", "lights", "roughness", "separator"]
     assert seen["previews_changed"]
     assert seen["maps"] == ["beckmann_m", "confidence", "diffuse_albedo", "specular_normal"]
-    v = seen["validation"]  # the maps rendered under pattern x beside its photograph
+    v = seen["validation"]  # the maps rendered under the session's last pattern beside its photograph
     assert v["status"] == "ok" and v["images"] == ["photograph", "rendering", "difference"], v
     assert float(v["rmse"].rstrip(" %")) < 10, v  # the simulated orange: ~1-3 % (estimate and sensor noise)
     assert "complete" in seen["session"] and "step 14/14" in seen["pattern"]
