@@ -162,7 +162,7 @@ class ConsoleNode(NodeLogic):
         if pattern == "off":
             return {"status": "off"}
         if lights is None:
-            return {"status": f"the session has no pattern {pattern!r} (or its start was not seen)"}
+            return {"status": f"no validation pattern ({pattern!r}) in this session, or its start was not seen"}
         directions, emission, pattern = lights
         if photo is None:
             return {"status": f"no photograph of pattern {pattern!r} of this session reached the console (latest-"

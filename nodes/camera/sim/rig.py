@@ -76,6 +76,7 @@ class SimTruth:
 
 _RENDERED: dict = {}
 _PHOTOGRAPHS: dict = {}  # noise-free photographs of the rendered rig: the same light gives the same picture
+PHOTOGRAPHS_MAX_BYTES = 1 << 30  # beyond this, further noise-free photographs are computed each time
 LAZY_ABOVE = 40_000_000  # patterns x rendered pixels beyond which each photograph is rendered when taken
 
 
@@ -165,12 +166,15 @@ class SimRig:
         if not s.noise:  # deterministic: kept, so a later session's photograph costs what a camera's does
             key = (self._rendered_key, pattern, polarization, None if levels is None else np.asarray(levels).tobytes(),
                    exposure_s, s)
-            if key not in _PHOTOGRAPHS:
-                _PHOTOGRAPHS[key] = expose(self.radiance(pattern, polarization, levels), exposure_s=exposure_s,
-                                           gain=s.gain, radiance_scale=s.radiance_scale, black_level=s.black_level,
-                                           bit_depth=s.bit_depth, e_per_dn=s.e_per_dn, read_noise_dn=s.read_noise_dn)
-                _PHOTOGRAPHS[key].flags.writeable = False  # shared by every session's Frame
-            return _PHOTOGRAPHS[key]
+            if key in _PHOTOGRAPHS:
+                return _PHOTOGRAPHS[key]
+            img = expose(self.radiance(pattern, polarization, levels), exposure_s=exposure_s, gain=s.gain,
+                         radiance_scale=s.radiance_scale, black_level=s.black_level, bit_depth=s.bit_depth,
+                         e_per_dn=s.e_per_dn, read_noise_dn=s.read_noise_dn)
+            img.flags.writeable = False  # shared by every session's Frame
+            if sum(a.nbytes for a in _PHOTOGRAPHS.values()) + img.nbytes <= PHOTOGRAPHS_MAX_BYTES:
+                _PHOTOGRAPHS[key] = img
+            return img
         parts = (self.session, self.camera_name, step, attempt) + ((bracket,) if bracket else ())
         rng = np.random.default_rng(seed_for(*parts))
         return expose(self.radiance(pattern, polarization, levels), exposure_s=exposure_s, gain=s.gain,
