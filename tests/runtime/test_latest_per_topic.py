@@ -17,76 +17,63 @@ from lightstage.nodes.runtime.transport import Counters, SeqTracker, Subscriptio
 from lightstage.nodes.runtime.wiring import SubWiring
 
 
-def test_each_topic_keeps_its_newest_message(tmp_path):
+def burst(tmp_path, topics, messages):
+    """A latest-mode subscription of ``topics`` on a real socket: once it has joined (a probe arrived), the
+    (topic, message) pairs are sent at once; returns what one receive() hands over, and the counters."""
     ctx = zmq.Context()
     pub = ctx.socket(zmq.PUB)
     endpoint = f"ipc://{tmp_path}/pub"
     pub.bind(endpoint)
     counters = Counters()
-    sub = Subscription(ctx, SubWiring("topics", ["a/log", "b/log"], "latest", publishers={"src": endpoint}),
+    sub = Subscription(ctx, SubWiring("topics", topics, "latest", publishers={"src": endpoint}),
                        subscriber="console", hwm=100, counters=counters, tracker=SeqTracker())
     pid = new_pub_id()
     seq = 0
 
-    def send(topic, text):
+    def send(topic, msg):
         nonlocal seq
-        pub.send_multipart(encode(topic, Log(level="info", event="e", text=text, fields={}, capture_ns=seq),
-                                  seq=seq, source="src", pub_id=pid))
+        pub.send_multipart(encode(topic, msg, seq=seq, source="src", pub_id=pid))
         seq += 1
 
-    deadline = time.monotonic() + 20
-    while not sub.receive(lambda *a: None):  # the slow joiner: until a probe arrives, however loaded the machine
-        assert time.monotonic() < deadline, "the subscription never joined"
-        send("a/log", "probe")
-        time.sleep(0.05)
-    time.sleep(0.1)
-    sub.receive(lambda *a: None)  # the probes still on their way
-    counters["a/log"].superseded = 0
-    for topic, text in [("a/log", "only a"), ("b/log", "b 1"), ("b/log", "b 2"), ("b/log", "b 3")]:
-        send(topic, text)
-    assert sub.socket.poll(20_000), "nothing arrived"
-    time.sleep(0.3)  # all four queued at the socket before one receive()
-    got = sub.receive(lambda *a: None)
+    try:
+        deadline = time.monotonic() + 20
+        while not sub.receive(lambda *a: None):  # the slow joiner: until a probe arrives, however loaded
+            assert time.monotonic() < deadline, "the subscription never joined"
+            send(*messages[0])
+            time.sleep(0.05)
+        time.sleep(0.1)
+        sub.receive(lambda *a: None)  # the probes still on their way
+        for topic in topics:
+            counters[topic].superseded = 0
+        for topic, msg in messages:
+            send(topic, msg)
+        assert sub.socket.poll(20_000), "nothing arrived"
+        time.sleep(0.3)  # all of them queued at the socket before one receive()
+        return sub.receive(lambda *a: None), counters
+    finally:
+        sub.close()
+        pub.close(0)
+        ctx.term()
+
+
+def log(text):
+    return Log(level="info", event="e", text=text, fields={})
+
+
+def notice(camera, step):
+    return FrameNotice(camera=camera, step=step, pattern="x", polarization="cross", status="ok", detail="",
+                       frame_seq=step)
+
+
+def test_each_topic_keeps_its_newest_message(tmp_path):
+    got, counters = burst(tmp_path, ["a/log", "b/log"], [("a/log", log("only a")), ("b/log", log("b 1")),
+                                                           ("b/log", log("b 2")), ("b/log", log("b 3"))])
     assert [(m.topic, msg.text) for msg, m in got] == [("a/log", "only a"), ("b/log", "b 3")]
     assert counters["b/log"].superseded == 2 and counters["a/log"].superseded == 0
-    sub.close()
-    pub.close(0)
-    ctx.term()
 
 
 def test_each_camera_of_a_shared_topic_keeps_its_newest_message(tmp_path):
-    ctx = zmq.Context()
-    pub = ctx.socket(zmq.PUB)
-    endpoint = f"ipc://{tmp_path}/pub"
-    pub.bind(endpoint)
-    counters = Counters()
-    sub = Subscription(ctx, SubWiring("topics", ["notices"], "latest", publishers={"src": endpoint}),
-                       subscriber="console", hwm=100, counters=counters, tracker=SeqTracker())
-    pid = new_pub_id()
-    seq = 0
-
-    def send(camera, step):
-        nonlocal seq
-        pub.send_multipart(encode("notices", FrameNotice(camera=camera, step=step, pattern="x", polarization="cross",
-                                                         status="ok", detail="", frame_seq=step, capture_ns=seq),
-                                  seq=seq, source="src", pub_id=pid))
-        seq += 1
-
-    deadline = time.monotonic() + 20
-    while not sub.receive(lambda *a: None):
-        assert time.monotonic() < deadline, "the subscription never joined"
-        send("probe", -1)
-        time.sleep(0.05)
-    time.sleep(0.1)
-    sub.receive(lambda *a: None)
-    counters["notices"].superseded = 0
-    for camera, step in [("cam0", 5), ("cam1", 4), ("cam1", 5), ("cam2", 5)]:
-        send(camera, step)
-    assert sub.socket.poll(20_000), "nothing arrived"
-    time.sleep(0.3)
-    got = sub.receive(lambda *a: None)
+    got, counters = burst(tmp_path, ["notices"], [("notices", notice("cam0", 5)), ("notices", notice("cam1", 4)),
+                                                  ("notices", notice("cam1", 5)), ("notices", notice("cam2", 5))])
     assert [(msg.camera, msg.step) for msg, _ in got] == [("cam0", 5), ("cam1", 5), ("cam2", 5)]
     assert counters["notices"].superseded == 1
-    sub.close()
-    pub.close(0)
-    ctx.term()
