@@ -174,6 +174,8 @@ class ConsoleNode(NodeLogic):
             self.ctx.log.warning("console.validation", f"session {maps.session} camera {maps.camera}: no "
                                  f"validation rendering: {exc}", session=maps.session, camera=maps.camera)
             return {"status": f"cannot render these maps: {exc}"}
+        if not numbers["pixels"]:
+            return {"status": "no pixel of these maps can be rendered (none valid)"}
         return {"status": "ok", "pattern": pattern, "units": photo.units, **numbers,
                 "images": {k: view.png_b64(v) for k, v in images.items()}}
 

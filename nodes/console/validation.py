@@ -79,7 +79,7 @@ def render_maps(maps: dict, view: np.ndarray, directions: np.ndarray, emission: 
             t, m1 = np.zeros((sel.size, 3), np.float32), flat["beckmann_m"][sel, 0]
             m2 = m1
         _, spec = led_responses(n_s[sel], v[sel], t, m1, m2, np.maximum(rho_s, 0), L,
-                                ior=ior_from_f0(np.clip(rho_s, 1e-4, 0.99))[:, None].astype(np.float32),
+                                ior=ior_from_f0(rho_s)[:, None].astype(np.float32),
                                 anisotropic=aniso)
         nd = np.nan_to_num(n_d[sel]).astype(np.float32)
         diffuse = np.maximum(nd @ L.T, 0.0) @ E * np.float32(1 / np.pi)
@@ -103,7 +103,8 @@ def images(rendering: np.ndarray, photo: np.ndarray, mask: np.ndarray) -> dict[s
     percentile inside ``mask`` at white, sRGB-encoded), and of the difference: red where the rendering is
     brighter, blue where darker, ``DIFFERENCE_GAIN`` x |difference| / white."""
     inside = photo[mask]
-    white = float(np.percentile(inside, 99.5)) if inside.size and np.percentile(inside, 99.5) > 0 else 1.0
+    white = float(np.percentile(inside, 99.5)) if inside.size else 0.0
+    white = white if white > 0 else 1.0
 
     def to8(x):
         return np.rint(np.clip(x, 0, 1) * 255).astype(np.uint8)

@@ -282,11 +282,11 @@ def run(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, re
                 os.environ.pop("LIGHTSTAGE_RUN_DIR", None)
             else:
                 os.environ["LIGHTSTAGE_RUN_DIR"] = previous_run_dir
-    best = min(results, key=lambda r: r["added_ms_mean"])
+    typical = sorted(results, key=lambda r: r["added_ms_mean"])[len(results) // 2]  # the median session
     return {"cameras": cameras, "resolution": resolution, "maps": maps, "exposure_s": exposure_s, "settle_s": settle_s,
-            "readout_s": readout_s, "warm_up_s": round(warm_s, 1), "sessions": results, **best, "drops": drops,
+            "readout_s": readout_s, "warm_up_s": round(warm_s, 1), "sessions": results, **typical, "drops": drops,
             "late_frames": late, "simulation_included": late > 0,
-            "meets_target": best["added_ms_mean"] < TARGET_MS and drops["reliable"] == 0 and drops["latest"] == 0
+            "meets_target": typical["added_ms_mean"] < TARGET_MS and drops["reliable"] == 0 and drops["latest"] == 0
             and late == 0}
 
 
@@ -297,7 +297,7 @@ def main(argv=None) -> None:
     ap.add_argument("--exposure-s", type=float, default=0.1)
     ap.add_argument("--settle-s", type=float, default=0.01)
     ap.add_argument("--readout-s", type=float, default=0.005)
-    ap.add_argument("--sessions", type=int, default=1, help="measured sessions per run (after a warm-up one)")
+    ap.add_argument("--sessions", type=int, default=1, help="measured sessions per run, after a warm-up one (the median one leads the JSON)")
     ap.add_argument("--no-maps", action="store_true", help="no roughness node: lights, cameras and separator only "
                     "(8 simulated 4 MP cameras and the maps do not fit in 24 GiB together)")
     args = ap.parse_args(argv)

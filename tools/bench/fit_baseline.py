@@ -219,9 +219,11 @@ def fit_pixels(S, v, dirs, weights, *, batch: int = 2048, noise_sd=None, iterati
         cost = np.sum(res * res, 1)
         lam = np.full(len(x), 1e-3)
         active = np.arange(len(x))
-        for it in range(iterations):
+        used = 0
+        for _ in range(iterations):
             if active.size == 0:
                 break
+            used += 1
             Ja, ra = J[active], res[active]
             A = np.einsum("pni,pnj->pij", Ja, Ja)
             g = np.einsum("pni,pn->pi", Ja, ra)
@@ -243,7 +245,7 @@ def fit_pixels(S, v, dirs, weights, *, batch: int = 2048, noise_sd=None, iterati
             lam[active[~better]] = np.minimum(lam[active[~better]] * 4.0, 1e12)
             stalled = ~better & (lam[active] >= 1e12)
             active = active[~(converged | stalled)]
-        done_after.append(it + 1)
+        done_after.append(used)
         x_all[sl] = x
         at_bound = np.any(np.isclose(x[:, [0, 3]], LOWER[[0, 3]]) | np.isclose(x[:, [0, 3]], UPPER[[0, 3]]), 1)
         rms = np.sqrt(cost / N)
