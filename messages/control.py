@@ -33,6 +33,24 @@ and counted, so no other process can take over a node's commands.
 Query socket (topic ``query``), a ROUTER bound by the launcher; a tool sends
 one ``Query`` (``op`` + ``args``) on a REQ socket and gets one
 ``QueryReply`` (``ok``, ``result`` or ``error``).
+
+Hosts channel (topic ``hosts``), a graph across hosts: the first host's
+launcher (the primary) binds a CURVE ROUTER that only the host keys of
+``lightstage keys`` pass; each other host's launcher (``lightstage launch FILE
+--host NAME``) connects a DEALER and runs that host's nodes for it:
+
+==================  ==========  ==================================================
+``HostJoin``        -> primary  I am host H, with this launch description, these endpoints for my nodes
+``ClockProbe``      -> host     what time is it (primary's clock at sending)
+``ClockEcho``       -> primary  my clock, on receiving probe ``id``
+``HostSetup``       -> host     the graph as run (``launch.json``) and the graph id
+``SpawnNode``       -> host     start this node with this wiring
+``NodeStarted``     -> primary  node N runs as pid P
+``NodeExited``      -> primary  node N ended with exit code C (negative: signal)
+``SignalNodes``     -> host     send signal S to these nodes' process groups
+``HostAlive``       both        heartbeat (a host unheard ``link_timeout_s`` is gone)
+``HostBye``         both        the graph (or this host) stops, and why
+==================  ==========  ==================================================
 """
 
 from __future__ import annotations
@@ -227,9 +245,115 @@ class QueryReply(Message):
     error: str = ""
 
 
+@register(registry="control")
+@dataclass
+class HostJoin(Message):
+    """A host's launcher joins the graph: its name, the digest of its launch description (it must be the
+    primary's), the endpoints it chose for its nodes (node -> kind -> endpoint)."""
+
+    SCHEMA = "HostJoin"
+    VERSION = 1
+
+    host: str
+    digest: str
+    binds: dict[str, dict[str, str]]
+    pid: int
+
+
+@register(registry="control")
+@dataclass
+class ClockProbe(Message):
+    SCHEMA = "ClockProbe"
+    VERSION = 1
+
+    id: int
+    sent_ns: int
+
+
+@register(registry="control")
+@dataclass
+class ClockEcho(Message):
+    SCHEMA = "ClockEcho"
+    VERSION = 1
+
+    id: int
+    sent_ns: int
+    host_ns: int
+
+
+@register(registry="control")
+@dataclass
+class HostSetup(Message):
+    SCHEMA = "HostSetup"
+    VERSION = 1
+
+    graph_id: str
+    launch_json: str
+
+
+@register(registry="control")
+@dataclass
+class SpawnNode(Message):
+    SCHEMA = "SpawnNode"
+    VERSION = 1
+
+    name: str
+    type: str
+    wiring: str  # the Wiring's JSON
+
+
+@register(registry="control")
+@dataclass
+class NodeStarted(Message):
+    SCHEMA = "NodeStarted"
+    VERSION = 1
+
+    name: str
+    pid: int
+
+
+@register(registry="control")
+@dataclass
+class NodeExited(Message):
+    SCHEMA = "NodeExited"
+    VERSION = 1
+
+    name: str
+    code: int
+
+
+@register(registry="control")
+@dataclass
+class SignalNodes(Message):
+    SCHEMA = "SignalNodes"
+    VERSION = 1
+
+    names: list[str]
+    signal: int
+
+
+@register(registry="control")
+@dataclass
+class HostAlive(Message):
+    SCHEMA = "HostAlive"
+    VERSION = 1
+
+
+@register(registry="control")
+@dataclass
+class HostBye(Message):
+    SCHEMA = "HostBye"
+    VERSION = 1
+
+    reason: str = ""
+
+
 #: What each side may receive.
 TO_LAUNCHER = (NodeHello, NodeReady, NodeHealth, CommandReply, NodeBye, BindFailed)
 TO_NODE = (GraphReady, NodeCommand, NodeShutdown, Reconnect, Admit, PeerRestarted)
+TO_PRIMARY = (HostJoin, ClockEcho, NodeStarted, NodeExited, HostAlive, HostBye)
+TO_HOST = (HostSetup, ClockProbe, SpawnNode, SignalNodes, HostAlive, HostBye)
+HOSTS_TOPIC = "hosts"
 
 
 def encode_control(msg: Message, *, source: str, pub_id: int, seq: int, topic: str = CONTROL_TOPIC) -> list:

@@ -1,6 +1,7 @@
 """`lightstage`: one entry point, ROS 2-style nouns and verbs.
 
-    lightstage launch FILE [arg:=value node.param:=value ...] [--attach GRAPH]
+    lightstage launch FILE [arg:=value node.param:=value ...] [--attach GRAPH] [--host NAME]
+    lightstage keys init | show | allow NAME KEY | list
     lightstage node list
     lightstage topic list | hz | echo | info TOPIC
     lightstage capture            (start a session on a running graph)
@@ -15,7 +16,7 @@ import argparse
 import importlib
 import sys
 
-VERBS = ["launch", "node", "topic", "capture", "bag", "console", "process", "batch", "render", "report", "calibrate", "demo"]
+VERBS = ["launch", "node", "topic", "keys", "capture", "bag", "console", "process", "batch", "render", "report", "calibrate", "demo"]
 
 
 def _version() -> str:

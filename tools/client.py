@@ -12,6 +12,7 @@ from typing import Iterator
 import zmq
 
 from lightstage.messages.wire import DecodeError, Message, Meta, decode
+from lightstage.nodes.runtime.gate import KeyPair, curve_client
 from lightstage.nodes.runtime.query import QueryClient, QueryFailed
 from lightstage.tools.launch.registry import RunDirError, running_graphs
 
@@ -96,24 +97,31 @@ class GraphClient:
         topics = {t["name"]: {"schema": t["schema"],
                               "publishers": {p["node"]: p["endpoints"] for p in t["publishers"] if not p.get("attached")}}
                   for t in self.request("topics")}
+        keys = {p["node"]: p["key"] for t in self.request("topics") for p in t["publishers"]
+                if p.get("key") and not p.get("attached")}
         return AttachedGraph(self.info["graph_id"], self.info.get("run_dir", ""),
-                             {t: v for t, v in topics.items() if v["publishers"]}, query=self.info["query"])
+                             {t: v for t, v in topics.items() if v["publishers"]}, query=self.info["query"], keys=keys)
 
     def subscribe(self, topic: str, hwm: int = 100) -> "TopicReader":
         info = self.request("topic_info", topic=topic)
-        return TopicReader(self.zctx, topic, [p["endpoints"]["lossy"] for p in info["publishers"]], hwm)
+        return TopicReader(self.zctx, topic, [p["endpoints"]["lossy"] for p in info["publishers"]], hwm,
+                           keys=KeyPair.from_dict(info.get("client_keys")),
+                           server_keys=[p.get("key", "") for p in info["publishers"]])
 
 
 class TopicReader:
     """A latest-mode (lossy) subscriber outside the graph; it never slows the graph."""
 
-    def __init__(self, zctx: zmq.Context, topic: str, endpoints: list[str], hwm: int):
+    def __init__(self, zctx: zmq.Context, topic: str, endpoints: list[str], hwm: int, *,
+                 keys: KeyPair | None = None, server_keys: list[str] = ()):
         self.topic = topic
         self.sock = zctx.socket(zmq.SUB)
         self.sock.setsockopt(zmq.RCVHWM, hwm)
         self.sock.setsockopt(zmq.LINGER, 0)
         self.sock.subscribe(topic.encode())
-        for e in endpoints:
+        for e, server in zip(endpoints, list(server_keys) or [""] * len(endpoints)):
+            if keys is not None and server:  # a tcp graph's publishers speak CURVE only
+                curve_client(self.sock, keys, server)
             self.sock.connect(e)
         self.decode_errors = 0
 

@@ -74,7 +74,7 @@ class CameraNode(NodeLogic):
         self.black_level = self.params["black_level"]
         self.linearity: str | None = None  # this session's verdict, from its first frame
         self.preparing: dict | None = None  # session, stage, done, total while a session is being prepared
-        self._held: list[LightState] = []  # light states that came while preparing
+        self._held: list[tuple[LightState, object]] = []  # light states (and their meta) that came while preparing
         self.ctx.call_every(PREPARING_NOTICE_S, self._say_preparing)
         self.response = None
         if self.error:
@@ -138,7 +138,7 @@ class CameraNode(NodeLogic):
             self._prepare(msg)
         elif isinstance(msg, LightState):
             if self.preparing is not None:
-                self._held.append(msg)
+                self._held.append((msg, meta))
                 return
             stale = self._stale(msg)
             if stale:
@@ -147,7 +147,7 @@ class CameraNode(NodeLogic):
                                      f"{msg.polarization}, attempt {msg.attempt}) of session {msg.session}: {stale}",
                                      session=msg.session, step=msg.step, skipped=self.stale_states)
                 return
-            self._capture(msg)
+            self._capture(msg, self.ctx.clock_offset_ns(meta.source) if meta is not None else 0)
 
     def _prepare(self, start: SessionStart) -> None:
         """Get ready for a session on the worker thread, then tell the light controller (FrameNotice READY)."""
@@ -188,8 +188,8 @@ class CameraNode(NodeLogic):
             self._ready_notice(start.session, detail)
             if self.preparing is None:
                 held, self._held = self._held, []
-                for state in held:
-                    self.on_message("state", state, None)
+                for state, meta in held:
+                    self.on_message("state", state, meta)
 
         self.ctx.run_in_background(work, done)
 
@@ -259,9 +259,10 @@ class CameraNode(NodeLogic):
                              linearity=self.linearity, findings=findings)
         return self.linearity
 
-    def _capture(self, state: LightState):
-        # The latch stamp is wall-clock; frame timestamps are on the monotonic clock.
-        latch_mono = time.monotonic() - (time.time_ns() - state.capture_ns) / 1e9
+    def _capture(self, state: LightState, clock_offset_ns: int = 0):
+        # The latch stamp is wall-clock, of the light controller's host (``clock_offset_ns`` ahead of ours:
+        # a graph across hosts measured it); frame timestamps are on our monotonic clock.
+        latch_mono = time.monotonic() - (time.time_ns() - (state.capture_ns - clock_offset_ns)) / 1e9
         try:
             if not self.available:
                 raise CameraUnavailable(self.error or "camera not open")

@@ -44,6 +44,9 @@ class MockContext(Context):
             raise KeyError(f"{self.name} has no publication port {port!r}")
         return resolve_topic(self._remap.get(port, pubs[port].topic), self.namespace, self.name)
 
+    def clock_offset_ns(self, source: str) -> int:
+        return 0  # one host
+
     def subscribed_topics(self, port: str) -> list[str]:
         raw = self._remap.get(port, self.spec.subscribes[port].topic)
         return [resolve_topic(t, self.namespace, self.name) for t in (raw if isinstance(raw, list) else [raw])]

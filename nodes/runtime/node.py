@@ -44,8 +44,9 @@ from lightstage.messages.control import (TO_NODE, Admit, BindFailed, CommandRepl
                                         decode_control, encode_control, plain)
 from lightstage.messages.types import Log, Stats
 from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
+from .gate import Gate, KeyPair, curve_client
 from .spec import NodeSpec, ParamError, resolve_topic
-from .transport import BindError, Counters, PublishAborted, Publisher, SeqTracker, Subscription
+from .transport import BindError, Counters, PublishAborted, Publisher, SeqTracker, Subscription, tcp_link_settings
 from .wiring import PubWiring, Wiring
 
 LEVELS = {"debug": 10, "info": 20, "warning": 30, "error": 40}
@@ -183,6 +184,12 @@ class Context:
         """Stop the node; ``code`` becomes the process's exit code (non-zero: it failed)."""
         raise NotImplementedError
     def topic(self, port: str) -> str: raise NotImplementedError
+
+    def clock_offset_ns(self, source: str) -> int:
+        """How far the clock of ``source``'s host is ahead of this node's (0 on one host): subtract it from that
+        node's wall-clock stamps to put them on this host's clock."""
+        raise NotImplementedError
+
     def subscribed_topics(self, port: str) -> list[str]: raise NotImplementedError
 
     def run_in_background(self, job: Callable[[], Any], done: Callable[[Any, BaseException | None], None]) -> None:
@@ -234,6 +241,7 @@ class NodeRunner(Context):
         self.publisher: Publisher | None = None
         self.subs: list[Subscription] = []
         self.control: zmq.Socket | None = None
+        self.gate: Gate | None = None
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
         self._jobs: queue.SimpleQueue | None = None  # started with the first background job
@@ -250,6 +258,10 @@ class NodeRunner(Context):
             return self._ports[port].topic
         except KeyError:
             raise KeyError(f"{self.name} has no publication port {port!r}") from None
+
+    def clock_offset_ns(self, source: str) -> int:
+        host = self.wiring.hosts.get(source)
+        return int(self.wiring.clocks.get(host, (0, 0))[0]) if host else 0
 
     def subscribed_topics(self, port: str) -> list[str]:
         for s in self.wiring.subscriptions:
@@ -364,20 +376,31 @@ class NodeRunner(Context):
                          topic=label, field=exc.field, count=c.decode_errors + c.foreign)
 
     def _setup(self) -> None:
+        curve = KeyPair.from_dict(self.wiring.curve)
+        if curve is not None:
+            self.gate = Gate(self.zctx, self.wiring.admitted or {}, curve=True, watchers=self.wiring.watchers)
+        elif self.wiring.admitted is not None:
+            self.gate = Gate(self.zctx, self.wiring.admitted)
         if self.wiring.control:
             self.control = self.zctx.socket(zmq.DEALER)
             self.control.setsockopt(zmq.LINGER, 500)
             self.control.setsockopt(zmq.MAXMSGSIZE, 16 << 20)
+            if curve is not None and self.wiring.control.startswith("tcp://"):
+                curve_client(self.control, curve, self.wiring.control_key)
+                # a fixed routing id: after a broken link the launcher knows the reconnected socket
+                self.control.setsockopt(zmq.ROUTING_ID, f"{self.name}#{os.getpid()}".encode())
+                tcp_link_settings(self.control)
             self.control.connect(self.wiring.control)
         self.publisher = Publisher(self.zctx, self.wiring.bind, source=self.name, pub_id=new_pub_id(),
                                    hwm=self.params["reliable_hwm"], counters=self.counters,
-                                   admitted=self.wiring.admitted)
+                                   gate=self.gate, curve=curve)
         for p in self.wiring.publications:
             self.publisher.add_topic(p.topic, p.schema, p.reliable_subscribers)
         for s in self.wiring.subscriptions:
             hwm = self.params["reliable_hwm"] if s.mode == "reliable" else self.params["latest_hwm"]
             self.subs.append(Subscription(self.zctx, s, subscriber=self.name, hwm=hwm, counters=self.counters,
-                                          tracker=self.tracker, user=self.wiring.user, key=self.wiring.key))
+                                          tracker=self.tracker, user=self.wiring.user, key=self.wiring.key,
+                                          curve=curve, gate=self.gate))
         self._control_send(NodeHello(name=self.name, pid=os.getpid(), token=self.wiring.token,
                                      endpoints=dict(self.publisher.endpoints)))
         if self._health != (True, ""):
@@ -425,12 +448,12 @@ class NodeRunner(Context):
                 for sub in self.subs:
                     kind = "reliable" if sub.mode == "reliable" else "lossy"
                     if msg.old.get(kind) and msg.endpoints.get(kind):
-                        sub.reconnect(msg.old[kind], msg.endpoints[kind])
+                        sub.reconnect(msg.publisher, msg.old[kind], msg.endpoints[kind])
                 self.log.info("node.reconnect", f"publisher {msg.publisher} moved to {msg.endpoints}",
                               publisher=msg.publisher)
             elif isinstance(msg, Admit):
-                if self.publisher.gate is not None:
-                    self.publisher.gate.admit(msg.users)
+                if self.gate is not None:
+                    self.gate.admit(msg.users)
             elif isinstance(msg, PeerRestarted):
                 self._call(self.logic.on_peer_restarted, msg.node, msg.how, list(msg.subscribes))
 
@@ -473,8 +496,8 @@ class NodeRunner(Context):
             return
         extra = {"handler_errors": self.handler_errors, "control_errors": self.control_errors, "pid": os.getpid(),
                  "log_counts": dict(self.log.counts), "log_suppressed": dict(self.log.suppressed)}
-        if self.publisher is not None and self.publisher.gate is not None:
-            extra["reliable_gate"] = self.publisher.gate.counters()
+        if self.gate is not None:
+            extra["reliable_gate"] = self.gate.counters()
         try:
             extra.update(self.logic.stats_extra())
         except Exception as exc:  # noqa: BLE001
@@ -516,11 +539,11 @@ class NodeRunner(Context):
                            f"this node a new endpoint", endpoint=exc.endpoint)
             self._control_send(BindFailed(name=self.name, token=self.wiring.token, endpoint=exc.endpoint,
                                           error=exc.error))
-            if self.control is not None:
-                self.control.close(linger=500)
+            self._close_after_failed_setup()
             return EXIT_BIND_FAILED
         except zmq.ZMQError as exc:
             self.log.error("node.setup_failed", f"cannot set up sockets: {exc}", bind=self.wiring.bind)
+            self._close_after_failed_setup()
             return 2
         self.log.info("node.start", f"{self.spec.type} node up", pid=os.getpid(),
                       publishes=[p.topic for p in self.wiring.publications],
@@ -571,6 +594,14 @@ class NodeRunner(Context):
             self._run_timers()
         return self._shutdown()
 
+    def _close_after_failed_setup(self) -> None:
+        """Close what setup opened (the gate's thread holds sockets: the context would not end otherwise)."""
+        if self.control is not None:
+            self.control.close(linger=500)
+        if self.gate is not None:
+            self.gate.close()
+        self.zctx.destroy(linger=500)
+
     def _shutdown(self) -> int:
         self.log.info("node.stop", f"stopping: {self._stop_reason or 'done'}")
         # on_stop may still publish (a SessionEnd, a last Log): give blocked
@@ -588,6 +619,8 @@ class NodeRunner(Context):
             self.publisher.close(linger_ms=500)
         if self.control is not None:
             self.control.close()
+        if self.gate is not None:
+            self.gate.close()
         self.zctx.term()
         return self._exit_code
 

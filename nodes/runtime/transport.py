@@ -17,7 +17,8 @@ XPUB and holds its first reliable publish on a topic until every subscriber
 wired at launch has joined.
 
 Hostile peers: only subscribers with the launcher's credentials get through
-the reliable socket's handshake (``gate.py``); subscription messages larger
+the reliable socket's handshake (``gate.py``: PLAIN on ipc; on tcp every
+socket is CURVE, encrypted, and keyless peers are refused both ways); subscription messages larger
 than :data:`MAX_SUBSCRIPTION_BYTES` and data frames larger than the wiring's
 ``max_bytes`` are refused by ZeroMQ itself; a message whose ``source`` is
 not wired to publish its topic is refused and counted (``foreign``), and a
@@ -35,7 +36,7 @@ from typing import Callable
 import zmq
 
 from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, decode, decode_raw, encode, frames_nbytes
-from .gate import DOMAIN, Gate
+from .gate import RELIABLE, WATCH, Gate, KeyPair, curve_client, curve_server
 from .wiring import SubWiring, join_topic, parse_join
 
 MAX_SUBSCRIPTION_BYTES = 64 << 10  # a topic name or join marker is far shorter
@@ -103,6 +104,17 @@ class SeqTracker:
         self._last[key] = (meta.pub_id, meta.seq)
 
 
+def tcp_link_settings(sock: zmq.Socket) -> None:
+    """A tcp socket that outlives a broken link: ZeroMQ heartbeats notice a peer behind a dead link within
+    seconds (its queue is dropped, so a reliable publisher stops waiting on it), and a connect attempt gives
+    up after a second and is tried again, so the connection is made again soon after the link is back (TCP
+    alone may wait for minutes, and a SYN lost to the dead link is only resent after 1, 3, 7 ... s)."""
+    sock.setsockopt(zmq.HEARTBEAT_IVL, 1000)
+    sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, 4000)
+    sock.setsockopt(zmq.HEARTBEAT_TTL, 4000)
+    sock.setsockopt(zmq.CONNECT_TIMEOUT, 1000)
+
+
 class PublishAborted(RuntimeError):
     """A reliable publish gave up because the node is stopping."""
 
@@ -120,27 +132,34 @@ class Publisher:
     """The two publishing sockets of a node and the per-topic sequence counters."""
 
     def __init__(self, zctx: zmq.Context, bind: dict[str, str], *, source: str, pub_id: int,
-                 hwm: int, counters: Counters, admitted: dict[str, str] | None = None):
+                 hwm: int, counters: Counters, gate: Gate | None = None, curve: KeyPair | None = None):
         self.source = source
         self.pub_id = pub_id
         self.counters = counters
         self.topics: dict[str, _Topic] = {}
         self.lossy_prefixes: set[bytes] = set()  # what latest-mode subscribers asked for
-        # ``admitted`` (user -> key): only they pass the reliable socket's handshake; None: anyone (by hand)
-        self.gate = Gate(zctx, admitted) if admitted is not None else None
+        # ``gate``: only its admitted subscribers pass the reliable socket's handshake; None: anyone (by hand)
+        self.gate = gate
         self.reliable = zctx.socket(zmq.XPUB)
         self.reliable.setsockopt(zmq.XPUB_NODROP, 1)
         self.reliable.setsockopt(zmq.XPUB_VERBOSE, 1)
         self.reliable.setsockopt(zmq.SNDHWM, hwm)
         self.reliable.setsockopt(zmq.SNDTIMEO, 50)  # wake up to check for shutdown
         self.reliable.setsockopt(zmq.MAXMSGSIZE, MAX_SUBSCRIPTION_BYTES)
-        if self.gate is not None:
-            self.reliable.plain_server = True
-            self.reliable.zap_domain = DOMAIN
         self.lossy = zctx.socket(zmq.XPUB)
         self.lossy.setsockopt(zmq.SNDHWM, max(hwm, 4))
         self.lossy.setsockopt(zmq.LINGER, 0)
         self.lossy.setsockopt(zmq.MAXMSGSIZE, MAX_SUBSCRIPTION_BYTES)
+        if curve is not None:
+            tcp_link_settings(self.reliable)
+            tcp_link_settings(self.lossy)
+            curve_server(self.reliable, curve, RELIABLE)
+            curve_server(self.lossy, curve, WATCH)
+            gate.watch(self.reliable, "reliable")
+            gate.watch(self.lossy, "lossy")
+        elif self.gate is not None:
+            self.reliable.plain_server = True
+            self.reliable.zap_domain = RELIABLE
         self.endpoints = {"reliable": _bind(self.reliable, bind["reliable"]),
                           "lossy": _bind(self.lossy, bind["lossy"])}
 
@@ -256,8 +275,6 @@ class Publisher:
         self.reliable.setsockopt(zmq.LINGER, linger_ms)
         self.reliable.close()
         self.lossy.close()
-        if self.gate is not None:
-            self.gate.close()
 
 
 class BindError(RuntimeError):
@@ -281,7 +298,8 @@ class Subscription:
     """One subscription port: a SUB socket connected to every publisher of its topics."""
 
     def __init__(self, zctx: zmq.Context, wiring: SubWiring, *, subscriber: str, hwm: int,
-                 counters: Counters, tracker: SeqTracker, user: str = "", key: str = ""):
+                 counters: Counters, tracker: SeqTracker, user: str = "", key: str = "",
+                 curve: KeyPair | None = None, gate: Gate | None = None):
         self.port = wiring.port
         self.mode = wiring.mode
         self.raw = wiring.raw
@@ -296,23 +314,37 @@ class Subscription:
         self.socket.setsockopt(zmq.LINGER, 0)
         if wiring.max_bytes:
             self.socket.setsockopt(zmq.MAXMSGSIZE, wiring.max_bytes)
-        if self.mode == "reliable" and user:  # the publishers' gates let only wired subscribers in
+        self.curve = curve
+        self.publishers = dict(wiring.publishers)
+        self.server_keys = dict(wiring.server_keys)
+        if curve is not None and gate is not None:
+            tcp_link_settings(self.socket)
+            gate.watch(self.socket, f"port {self.port}")  # a publisher that cannot prove its key is counted
+        elif self.mode == "reliable" and user:  # the publishers' gates let only wired subscribers in
             self.socket.plain_username = user.encode()
             self.socket.plain_password = key.encode()
         for topic in sorted(self.topics):
             self.socket.subscribe(topic.encode())
             if self.mode == "reliable":
                 self.socket.subscribe(join_topic(subscriber, topic))
-        for endpoint in sorted(set(wiring.publishers.values())):
-            self.socket.connect(endpoint)
+        for endpoint, publisher in sorted({e: p for p, e in wiring.publishers.items()}.items()):
+            self._connect(endpoint, endpoint_owner=publisher)
 
-    def reconnect(self, old: str, new: str) -> None:
-        """A publisher moved to another endpoint (it could not bind its first one)."""
+    def _connect(self, endpoint: str, endpoint_owner: str) -> None:
+        if self.curve is not None:
+            curve_client(self.socket, self.curve, self.server_keys[endpoint_owner])
+        self.socket.connect(endpoint)
+
+    def reconnect(self, publisher: str, old: str, new: str) -> None:
+        """``publisher`` moved to another endpoint (it could not bind its first one)."""
+        if publisher not in self.publishers:
+            return  # not one of this port's
+        self.publishers[publisher] = new
         try:
             self.socket.disconnect(old)
         except zmq.ZMQError:
             pass  # never connected there
-        self.socket.connect(new)
+        self._connect(new, endpoint_owner=publisher)
 
     def receive(self, on_decode_error: Callable[[str, DecodeError], None]) -> list[tuple[Message, Meta]]:
         """Messages ready for the handler: one (reliable), or of each topic and camera the newest queued

@@ -41,6 +41,8 @@ class SubWiring:
     #: largest frame (part) a publisher of these topics may send, in bytes (0: no limit); larger ones are
     #: refused by ZeroMQ before they take memory
     max_bytes: int = 0
+    #: tcp graphs: publisher fq name -> its CURVE public key (the server key this port's connects expect)
+    server_keys: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -57,12 +59,21 @@ class Wiring:
     run_dir: str = ""
     #: secret of this spawn of the node: proves to the launcher that control messages come from it
     token: str = ""
-    #: the node's credentials as a reliable subscriber (ZAP PLAIN user name and key, see gate.py)
+    #: the node's credentials as a reliable subscriber (ipc: ZAP PLAIN user name and key, see gate.py)
     user: str = ""
     key: str = ""
     #: user -> key of the subscribers allowed on this node's reliable socket (None: no gate, a node
     #: started by hand)
     admitted: dict[str, str] | None = None
+    #: tcp graphs (CURVE, see gate.py): this node's key pair for this run of the graph, the public keys of
+    #: those who may also watch its lossy socket (the launcher, its tools), and the launcher's control key
+    curve: dict[str, str] | None = None
+    watchers: dict[str, str] = field(default_factory=dict)
+    control_key: str = ""
+    #: other hosts' clocks as seen from this node's host: host -> [offset_ns, uncertainty_ns] (their clock
+    #: minus ours), and which host each publisher of this node's subscriptions runs on
+    clocks: dict[str, list[int]] = field(default_factory=dict)
+    hosts: dict[str, str] = field(default_factory=dict)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=1, sort_keys=True)

@@ -93,11 +93,11 @@ def run_raw(size: dict, count: int, endpoint: str = "", curve: tuple | None = No
     return res
 
 
-def run_runtime(size: dict, count: int) -> dict:
+def run_runtime(size: dict, count: int, transport: str = "ipc") -> dict:
     with tempfile.TemporaryDirectory() as d:
         summary = Path(d) / "sink.json"
         launch = Path(d) / "bench.yaml"
-        launch.write_text(json.dumps({"nodes": [
+        launch.write_text(json.dumps({"transport": transport, "nodes": [
             {"name": "src", "type": "synthetic_source",
              "params": {**size, "count": count, "exit_when_done": False}},
             {"name": "sink", "type": "counting_sink", "required": True,
@@ -151,12 +151,14 @@ def main(argv=None) -> None:
 
 def curve_cost(repeats: int, frames: int) -> dict:
     """What ZeroMQ CURVE (encryption + authentication) costs on 24 MB frames against plain tcp: raw pyzmq
-    PUSH/PULL over loopback tcp, alternating, ratio of the medians."""
+    PUSH/PULL over loopback tcp, alternating, ratio of the medians; and the graph's own tcp transport (CURVE on
+    every socket) against the raw CURVE pair, in the same run."""
     import socket
     size = SIZES["12mp_mono16"]
     nbytes = size["width"] * size["height"] * size["channels"] * np.dtype(size["dtype"]).itemsize
     count = frames or max(10, int(0.6e9 / nbytes))
-    plain, curve = [], []
+    plain, curve, graph = [], [], []
+    drops = 0
     for i in range(repeats):
         for label, keys, out in (("plain", None, plain), ("curve", zmq.curve_keypair(), curve)):
             with socket.socket() as s:
@@ -164,15 +166,22 @@ def curve_cost(repeats: int, frames: int) -> dict:
                 port = s.getsockname()[1]
             w = run_raw(size, count, endpoint=f"tcp://127.0.0.1:{port}", curve=keys)
             out.append(w["bytes"] / w["elapsed_s"])
+        r = run_runtime(size, count, transport="tcp")
+        drops += r["drops"] + (count - r["count"])
+        graph.append(r["bytes"] / r["elapsed_s"])
         print(f"curve        repeat {i + 1}: plain tcp {plain[-1] / 1e6:8.1f} MB/s  CURVE {curve[-1] / 1e6:8.1f} MB/s"
-              f"  ratio {curve[-1] / plain[-1]:.3f}", file=sys.stderr)
+              f"  ratio {curve[-1] / plain[-1]:.3f}  graph on tcp (CURVE) {graph[-1] / 1e6:8.1f} MB/s",
+              file=sys.stderr)
     entry = {"frame_bytes": nbytes, "frames_per_run": count, "repeats": repeats,
              "plain_tcp_MBps": round(statistics.median(plain) / 1e6, 1),
              "curve_MBps": round(statistics.median(curve) / 1e6, 1),
              "ratio": round(statistics.median(curve) / statistics.median(plain), 3),
-             "ratios": [round(c / p, 3) for c, p in zip(curve, plain)]}
+             "ratios": [round(c / p, 3) for c, p in zip(curve, plain)],
+             "graph_tcp_MBps": round(statistics.median(graph) / 1e6, 1),
+             "graph_vs_raw_curve": round(statistics.median(graph) / statistics.median(curve), 3), "graph_drops": drops}
     print(f"curve        median: plain tcp {entry['plain_tcp_MBps']:8.1f} MB/s  CURVE {entry['curve_MBps']:8.1f} MB/s  "
-          f"ratio of medians {entry['ratio']:.3f}", file=sys.stderr)
+          f"ratio of medians {entry['ratio']:.3f}; graph on tcp {entry['graph_tcp_MBps']:8.1f} MB/s, "
+          f"{entry['graph_vs_raw_curve']:.3f} of raw CURVE, drops {drops}", file=sys.stderr)
     return entry
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 from lightstage import nodes
 from lightstage.nodes.runtime.spec import (SMALL_FRAME_BYTES, UNKNOWN_FRAME_BYTES, NodeSpec, ParamError, is_glob, match_topics,
                                 resolve_topic)
+from lightstage.nodes.runtime.gate import KeyPair
 from lightstage.nodes.runtime.wiring import PubWiring, SubWiring, Wiring
 from .parse import LaunchDescription, LaunchError, NodeDecl
 from .registry import RunDirError, run_base
@@ -78,6 +79,7 @@ class AttachedGraph:
     #: topic -> {"schema": str, "publishers": {node: {"reliable": endpoint, "lossy": endpoint}}}
     topics: dict[str, dict]
     query: str = ""  # its launcher's query endpoint (to be admitted through its nodes' gates)
+    keys: dict[str, str] = field(default_factory=dict)  # node -> CURVE public key (a tcp graph's)
 
     def publisher_name(self, node: str) -> str:
         return f"{node}@{self.graph_id}"
@@ -93,6 +95,14 @@ class Graph:
     control: str = ""
     query: str = ""
     attached: AttachedGraph | None = None
+    #: CURVE (tcp graphs, and graphs attached to one): the launcher's key pair (its control socket, its
+    #: watching of every node's lossy socket) and the one it hands to local tools (``topic echo``)
+    launcher_keys: KeyPair | None = None
+    tool_keys: KeyPair | None = None
+
+    @property
+    def curve(self) -> bool:
+        return self.description.transport == "tcp" or bool(self.attached and self.attached.keys)
 
     def external_publishers(self) -> dict[str, tuple[str, dict]]:
         """``node@graph`` -> (the node's name in its graph, its endpoints), for an attached graph."""
@@ -226,16 +236,23 @@ def _free_tcp_port(host: str) -> int:
         return s.getsockname()[1]
 
 
-def assign_endpoints(graph: Graph, graph_id: str | None = None) -> Graph:
-    """Create the private run directory and give every node its endpoints and wiring."""
+def assign_endpoints(graph: Graph, graph_id: str | None = None, hosts: dict | None = None) -> Graph:
+    """Create the private run directory and give every node its endpoints and wiring.
+
+    ``hosts`` (a graph across hosts): host -> the joined :class:`~tools.launch.hosts.HostPeer`, whose
+    nodes bind the endpoints it chose; the control channel is then tcp on the first host's address.
+    """
     graph.graph_id = graph_id or secrets.token_hex(4)
     run_dir = run_base() / graph.graph_id
     run_dir.mkdir(mode=0o700)
     os.chmod(run_dir, 0o700)
     graph.run_dir = str(run_dir)
-    graph.control = f"ipc://{run_dir}/control"
+    desc = graph.description
+    remote = {name: eps for peer in (hosts or {}).values() for name, eps in peer.binds.items()}
+    graph.control = (f"tcp://{desc.hosts[desc.primary].address}:{_free_tcp_port(desc.hosts[desc.primary].address)}"
+                     if desc.hosts else f"ipc://{run_dir}/control")
     graph.query = f"ipc://{run_dir}/query"
-    binds = {name: new_endpoints(graph, name) for name in graph.nodes}
+    binds = {name: remote.get(name) or new_endpoints(graph, name) for name in graph.nodes}
     longest = max([graph.control, graph.query, *(e for b in binds.values() for e in b.values())], key=len)
     if longest.startswith("ipc://") and len(longest) - len("ipc://") > IPC_PATH_MAX:
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -243,7 +260,13 @@ def assign_endpoints(graph: Graph, graph_id: str | None = None) -> Graph:
                           f"than {IPC_PATH_MAX} bytes): set LIGHTSTAGE_RUN_DIR to a shorter folder")
     external = graph.external_publishers()
     binds.update({qualified: eps for qualified, (_, eps) in external.items()})
-    keys = {name: secrets.token_hex(16) for name in graph.nodes}
+    curve = {name: KeyPair.new() for name in graph.nodes} if graph.curve else {}
+    if graph.curve:
+        graph.launcher_keys, graph.tool_keys = KeyPair.new(), KeyPair.new()
+    public = {**{name: k.public for name, k in curve.items()},
+              **{q: graph.attached.keys.get(node, "") for q, (node, _) in external.items()}}
+    keys = {name: curve[name].public if curve else secrets.token_hex(16) for name in graph.nodes}
+    watchers = {"launcher": graph.launcher_keys.public, "tools": graph.tool_keys.public} if curve else {}
     sizes = topic_frame_bytes(graph)
     for name, gn in graph.nodes.items():
         pubs, admitted = [], {}
@@ -264,18 +287,35 @@ def assign_endpoints(graph: Graph, graph_id: str | None = None) -> Graph:
                     sources[t] = sorted(external[p][0] if p in external else p for p in pubs_t)
             limit = max([sizes.get(t, UNKNOWN_FRAME_BYTES) for t in topics] or [SMALL_FRAME_BYTES])
             subs.append(SubWiring(port, topics, mode, publishers, raw=gn.spec.subscribes[port].raw,
-                                  midstream=midstream, sources=sources, max_bytes=limit + (1 << 20)))
+                                  midstream=midstream, sources=sources, max_bytes=limit + (1 << 20),
+                                  server_keys={p: public[p] for p in publishers} if curve else {}))
         gn.wiring = Wiring(name=name, type=gn.spec.type, namespace=gn.decl.namespace, params=gn.params,
                            bind=binds[name], publications=pubs, subscriptions=subs, control=graph.control,
                            graph_id=graph.graph_id, run_dir=graph.run_dir, user=subscriber_user(graph.graph_id, name),
-                           key=keys[name], admitted=admitted)
+                           key="" if curve else keys[name], admitted=admitted,
+                           curve=curve[name].as_dict() if curve else None, watchers=watchers,
+                           control_key=graph.launcher_keys.public if curve else "",
+                           clocks=clocks_seen_from(desc.host_of(gn.decl), desc.primary, hosts or {}) if desc.hosts else {},
+                           hosts={n: desc.host_of(g.decl) for n, g in graph.nodes.items()} if desc.hosts else {})
     return graph
+
+
+def clocks_seen_from(host: str, primary: str, peers: dict) -> dict[str, list[int]]:
+    """Every host's clock offset (its clock minus ``host``'s, ns) and uncertainty, from the offsets the
+    primary measured against its own clock (the primary's is 0 +- 0)."""
+    measured = {primary: (0, 0), **{name: (p.offset_ns, p.uncertainty_ns) for name, p in peers.items()}}
+    base, base_unc = measured.get(host, (0, 0))
+    return {name: [0, 0] if name == host else [offset - base, unc + base_unc]
+            for name, (offset, unc) in measured.items()}
 
 
 def new_endpoints(graph: Graph, name: str, attempt: int = 0) -> dict[str, str]:
     """Endpoints for a node to bind: free tcp ports, or ipc sockets in the run directory (``attempt`` > 0:
     after a bind failure, names no one else chose)."""
     desc = graph.description
+    if desc.hosts:  # this host's nodes (the others choose their own)
+        address = desc.hosts[desc.host_of(graph.nodes[name].decl)].address
+        return {mode: f"tcp://{address}:{_free_tcp_port(address)}" for mode in ("reliable", "lossy")}
     if desc.transport == "tcp":
         return {mode: f"tcp://{desc.host}:{_free_tcp_port(desc.host)}" for mode in ("reliable", "lossy")}
     stem = name.replace("/", ".") + (f".{attempt}" if attempt else "")

@@ -22,6 +22,7 @@ import zmq
 from lightstage.messages.control import QUERY_TOPIC, Query, QueryReply, decode_control, encode_control, plain
 from lightstage.messages.types import Log, Stats
 from lightstage.messages.wire import DecodeError, decode, new_pub_id
+from lightstage.nodes.runtime.gate import curve_client
 
 
 class QueryError(Exception):
@@ -53,15 +54,20 @@ class Introspection:
         for gn in self.graph.nodes.values():
             self.monitor.subscribe(gn.pubs["log"].encode())
             self.monitor.subscribe(gn.pubs["stats"].encode())
-            self.monitor.connect(gn.wiring.bind["lossy"])
+            self._watch(gn, gn.wiring.bind["lossy"])
 
-    def reconnect(self, old: dict, new: dict) -> None:
+    def _watch(self, gn, endpoint: str) -> None:
+        if self.graph.launcher_keys is not None:
+            curve_client(self.monitor, self.graph.launcher_keys, gn.wiring.curve["public"])
+        self.monitor.connect(endpoint)
+
+    def reconnect(self, node: str, old: dict, new: dict) -> None:
         """A node moved to new endpoints: watch its lossy socket there."""
         try:
             self.monitor.disconnect(old["lossy"])
         except zmq.ZMQError:
             pass
-        self.monitor.connect(new["lossy"])
+        self._watch(self.graph.nodes[node], new["lossy"])
 
     def sockets(self) -> list:
         return [self.query, self.monitor]
@@ -156,6 +162,7 @@ class Introspection:
         for name, np_ in sorted(self.sup.procs.items()):
             gn = np_.gn
             out.append({"name": name, "type": gn.spec.type, "state": np_.state, "ready": np_.ready,
+                        "host": self.graph.description.host_of(gn.decl),
                         "healthy": np_.health[0], "health": np_.health[1],
                         "pid": np_.proc.pid if np_.proc else None, "restarts": np_.restarts,
                         "exit_codes": np_.exit_codes, "required": gn.decl.required,
@@ -183,12 +190,13 @@ class Introspection:
         for p in info.publishers:
             if p in external:  # an attached graph's: its own launcher has the counters
                 pubs.append({"node": p, "endpoints": external[p][1], "out_msgs": 0, "out_bytes": 0, "wait_s": 0.0,
-                             "attached": True})
+                             "attached": True, "key": self.graph.attached.keys.get(external[p][0], "")})
                 continue
             np_ = procs[p]
             counters = ((np_.last_stats or {}).get("topics") or {}).get(topic, {})
             pubs.append({"node": p, "endpoints": np_.gn.wiring.bind, "out_msgs": counters.get("out_msgs", 0),
-                         "out_bytes": counters.get("out_bytes", 0), "wait_s": counters.get("wait_s", 0.0)})
+                         "out_bytes": counters.get("out_bytes", 0), "wait_s": counters.get("wait_s", 0.0),
+                         "key": (np_.gn.wiring.curve or {}).get("public", "")})
         published = sum(p["out_msgs"] for p in pubs)
         subs = []
         for s, mode in info.subscribers:
@@ -200,7 +208,10 @@ class Introspection:
                          # published but not yet seen, by the last Stats of both ends: in flight,
                          # or lost at the tail of a latest-mode stream (no later seq shows the gap)
                          "behind": max(0, published - seen)})
-        return {"name": topic, "schema": info.schema, "publishers": pubs, "subscribers": subs}
+        # CURVE graphs: the key pair this host's tools watch with; the query socket is the user's alone
+        # (its run directory is 0700), so it may hand it out
+        tools = {"client_keys": self.graph.tool_keys.as_dict()} if self.graph.tool_keys else {}
+        return {"name": topic, "schema": info.schema, "publishers": pubs, "subscribers": subs, **tools}
 
     def _q_logs(self, args, reply) -> list:
         n = args.get("last", 100)

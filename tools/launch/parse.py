@@ -13,6 +13,9 @@ Format (see README "Launch files")::
       - {file: common.yaml, args: {scene: chart}}
     transport: ipc             # optional: ipc (default) | tcp
     host: 127.0.0.1            # optional: tcp bind address
+    hosts:                     # optional: a graph across hosts (tcp, CURVE); the first runs the launcher
+      stage: {address: 10.0.0.1, port: 7750}    # port: where the others' launchers reach it
+      compute: {address: 10.0.0.2}
     nodes:
       - name: cam0
         type: camera
@@ -22,6 +25,7 @@ Format (see README "Launch files")::
         delivery: {frames: latest}     # port -> reliable | latest (default: the port's)
         respawn: {max_restarts: 3, backoff_s: 0.5}   # or true / false
         required: false
+        host: compute          # optional (also per include entry): where it runs (default: the first host)
 
 Substitutions in strings: ``$(arg NAME)``, ``$(env NAME)`` or
 ``$(env NAME default)``, ``$(dirname)`` (folder of the launch file). A value
@@ -75,6 +79,7 @@ class NodeDecl:
     param_lines: dict[str, int] = field(default_factory=dict)
     remap_lines: dict[str, int] = field(default_factory=dict)
     type_line: int = 0
+    host: str = ""  # the host it runs on ("": the first of the description's hosts, or the only one)
 
     @property
     def fqname(self) -> str:
@@ -82,6 +87,16 @@ class NodeDecl:
 
     def where(self, line: int | None = None) -> str:
         return f"{self.file}:{line or self.line}"
+
+
+@dataclass
+class HostDecl:
+    """One host of a graph across hosts: its address (nodes bind there) and its launcher's port."""
+
+    name: str
+    address: str
+    port: int = 7750
+    link_timeout_s: float = 30.0  # a host's launcher unheard this long is gone (its nodes exited)
 
 
 @dataclass
@@ -93,6 +108,14 @@ class LaunchDescription:
     host: str = "127.0.0.1"
     files: list[str] = field(default_factory=list)  # every file read, includes too
     overrides: list[str] = field(default_factory=list)  # the command line's name:=value
+    hosts: dict[str, HostDecl] = field(default_factory=dict)  # in order: the first runs the launcher
+
+    @property
+    def primary(self) -> str:
+        return next(iter(self.hosts), "")
+
+    def host_of(self, decl: NodeDecl) -> str:
+        return decl.host or self.primary
 
 
 class _Ctx:
@@ -290,7 +313,7 @@ def _load_file(path: Path, arg_values: dict, problems: list[str], files: list[st
     top_map = _mapping(ctx, root, "launch file")
     if top_map is None:
         return None
-    _check_keys(ctx, top_map, {"args", "include", "nodes", "transport", "host"}, "the launch file")
+    _check_keys(ctx, top_map, {"args", "include", "nodes", "transport", "host", "hosts"}, "the launch file")
     dirname = str(path.parent)
     args = _parse_args(ctx, top_map.get("args"), arg_values, top)
     desc = LaunchDescription(file=str(path), args=args, nodes=[], files=files)
@@ -304,6 +327,15 @@ def _load_file(path: Path, arg_values: dict, problems: list[str], files: list[st
         h = _scalar(ctx, top_map["host"][1], (str,), "host", args, dirname)
         if h:
             desc.host = h
+    if "hosts" in top_map:
+        if not top:
+            ctx.err(top_map["hosts"][0], "hosts belong in the top launch file, not in an included one")
+        else:
+            desc.hosts = _parse_hosts(ctx, top_map["hosts"][1], args, dirname)
+            if desc.hosts:
+                if "transport" in top_map and desc.transport != "tcp":
+                    ctx.err(top_map["transport"][1], "a graph across hosts runs on tcp (transport: tcp or none)")
+                desc.transport = "tcp"
     if "include" in top_map:
         inc = top_map["include"][1]
         if not isinstance(inc, yaml.SequenceNode):
@@ -313,7 +345,7 @@ def _load_file(path: Path, arg_values: dict, problems: list[str], files: list[st
                 m = _mapping(ctx, item, "include entry")
                 if m is None:
                     continue
-                _check_keys(ctx, m, {"file", "args"}, "include entry")
+                _check_keys(ctx, m, {"file", "args", "host"}, "include entry")
                 if "file" not in m:
                     ctx.err(item, "include entry needs 'file'")
                     continue
@@ -327,6 +359,9 @@ def _load_file(path: Path, arg_values: dict, problems: list[str], files: list[st
                         inc_args[k] = _substitute(ctx, vnode, _to_python(vnode), args, dirname)
                 sub = _load_file(path.parent / fname, inc_args, problems, files, stack + [path], top=False)
                 if sub is not None:
+                    host = _scalar(ctx, m["host"][1], (str,), "host", args, dirname) if "host" in m else ""
+                    for n in sub.nodes:
+                        n.host = n.host or host or ""
                     desc.nodes.extend(sub.nodes)
     if "nodes" in top_map:
         nodes = top_map["nodes"][1]
@@ -339,6 +374,11 @@ def _load_file(path: Path, arg_values: dict, problems: list[str], files: list[st
                     desc.nodes.append(decl)
     elif "include" not in top_map:
         ctx.err(root, "launch file has neither 'nodes' nor 'include'")
+    if top:
+        for n in desc.nodes:
+            if n.host and n.host not in desc.hosts:
+                problems.append(f"{n.where()}: node {n.fqname!r} runs on host {n.host!r}, which the launch file does "
+                                f"not declare (hosts: {', '.join(desc.hosts) or 'none'})")
     seen: dict[str, NodeDecl] = {}
     for n in desc.nodes:
         if n.fqname in seen:
@@ -396,7 +436,36 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
     return declared
 
 
-NODE_KEYS = {"name", "type", "namespace", "params", "remap", "delivery", "respawn", "required"}
+NODE_KEYS = {"name", "type", "namespace", "params", "remap", "delivery", "respawn", "required", "host"}
+
+
+def _parse_hosts(ctx: _Ctx, node: yaml.Node, args: dict, dirname: str) -> dict[str, HostDecl]:
+    hosts: dict[str, HostDecl] = {}
+    m = _mapping(ctx, node, "hosts")
+    for name, (knode, vnode) in (m or {}).items():
+        if not NAME_RE.match(name):
+            ctx.err(knode, f"host name {name!r} must be a letter or _ followed by letters, digits or _")
+            continue
+        hm = _mapping(ctx, vnode, f"host {name!r}")
+        if hm is None:
+            continue
+        _check_keys(ctx, hm, {"address", "port", "link_timeout_s"}, f"host {name!r}")
+        if "address" not in hm:
+            ctx.err(vnode, f"host {name!r} needs 'address' (the IP address its nodes bind)")
+            continue
+        h = HostDecl(name, _scalar(ctx, hm["address"][1], (str,), "address", args, dirname) or "")
+        if "port" in hm:
+            port = _scalar(ctx, hm["port"][1], (int,), "port", args, dirname)
+            if port is not None and not 0 < port < 65536:
+                ctx.err(hm["port"][1], f"port must be 1-65535, got {port}")
+            elif port is not None:
+                h.port = port
+        if "link_timeout_s" in hm:
+            t = _scalar(ctx, hm["link_timeout_s"][1], (float,), "link_timeout_s", args, dirname)
+            if t is not None and t > 0:
+                h.link_timeout_s = float(t)
+        hosts[name] = h
+    return hosts
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -473,6 +542,7 @@ def _parse_node(ctx: _Ctx, item: yaml.Node, args: dict, dirname: str) -> NodeDec
     required = False
     if "required" in m:
         required = bool(_scalar(ctx, m["required"][1], (bool,), "required", args, dirname))
+    host = _scalar(ctx, m["host"][1], (str,), "host", args, dirname) if "host" in m else ""
     return NodeDecl(name=name, type=ntype, namespace=namespace.strip("/"), params=params, remap=remap,
                     delivery=delivery, respawn=respawn, required=required, file=str(ctx.file), line=_line(item),
-                    param_lines=param_lines, remap_lines=remap_lines, type_line=_line(m["type"][1]))
+                    param_lines=param_lines, remap_lines=remap_lines, type_line=_line(m["type"][1]), host=host or "")

@@ -82,7 +82,7 @@ def running_graphs() -> list[dict]:
 def cleanup_stale() -> None:
     """Remove run directories of launchers that are gone (e.g. killed with SIGKILL)."""
     for d in run_base().iterdir():
-        reg = d / "graph.json"
+        reg = d / "graph.json" if not (d / "host.json").exists() else d / "host.json"  # host.json: a joined host's
         try:
             pid = json.loads(reg.read_text())["pid"]
         except (OSError, ValueError, KeyError, TypeError):

@@ -33,8 +33,11 @@ import zmq
 from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
                               NodeHealth, NodeHello, NodeReady, PeerRestarted, Reconnect, decode_control, encode_control, plain)
 from lightstage.messages.wire import DecodeError, new_pub_id
+from lightstage.nodes.runtime.gate import CONTROL, Gate, curve_server
 from lightstage.nodes.runtime.node import Logger
 from .graph import Graph, GraphNode, new_endpoints
+from lightstage.nodes.runtime.transport import tcp_link_settings
+from .hosts import RemoteProcess
 from .registry import write_entry
 
 ESCALATION = ((signal.SIGINT, 2.5), (signal.SIGTERM, 1.5), (signal.SIGKILL, 1.0))
@@ -88,11 +91,15 @@ class PendingCommand:
 
 
 class Supervisor:
-    def __init__(self, graph: Graph):
+    def __init__(self, graph: Graph, *, zctx: zmq.Context | None = None, gate: Gate | None = None,
+                 rendezvous=None):
+        """``rendezvous`` (a graph across hosts, :mod:`tools.launch.hosts`): the joined hosts, which run their
+        nodes for this launcher; then ``zctx`` and ``gate`` are the ones it was opened with."""
         from .introspect import Introspection
 
         self.graph = graph
-        self.zctx = zmq.Context()
+        self.zctx = zctx or zmq.Context()
+        self.rendezvous = rendezvous
         self.procs: dict[str, NodeProcess] = {}
         self.stopping = False
         self.stop_reason = ""
@@ -108,6 +115,7 @@ class Supervisor:
         self.control_errors = 0  # control messages refused (unreadable, wrong type, wrong token)
         self.admitted: dict[str, str] = {}  # subscribers of attached graphs let through every node's gate
         self.introspection = Introspection(self)
+        self.gate: Gate | None = gate  # the control socket's, when nodes of other hosts reach it by tcp
 
     # ------------------------------------------------------------ setup
 
@@ -122,6 +130,16 @@ class Supervisor:
     def _open_sockets(self) -> None:
         self.control = self.zctx.socket(zmq.ROUTER)
         self.control.setsockopt(zmq.LINGER, 0)
+        if self.graph.control.startswith("tcp://"):  # other hosts' nodes: only the graph's keys get in
+            nodes = {n: gn.wiring.curve["public"] for n, gn in self.graph.nodes.items()}
+            if self.gate is None:
+                self.gate = Gate(self.zctx, nodes, curve=True)
+            else:
+                self.gate.admit(nodes)
+            tcp_link_settings(self.control)
+            self.control.setsockopt(zmq.ROUTER_HANDOVER, 1)  # a node back from a broken link keeps its id
+            curve_server(self.control, self.graph.launcher_keys, CONTROL)
+            self.gate.watch(self.control, "control")
         self.control.bind(self.graph.control)
         self.introspection.open(self.zctx)
 
@@ -131,9 +149,13 @@ class Supervisor:
         np_.gn.wiring.admitted = {**(np_.gn.wiring.admitted or {}), **self.admitted}
         np_.wiring_path.write_text(np_.gn.wiring.to_json())
         os.chmod(np_.wiring_path, 0o600)
-        env = dict(os.environ, LIGHTSTAGE_LAUNCHER_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
-        cmd = [sys.executable, "-m", f"lightstage.nodes.{np_.gn.spec.type}", "--wiring", str(np_.wiring_path)]
-        np_.proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
+        host = self.graph.description.host_of(np_.gn.decl)
+        if self.rendezvous is not None and host != self.graph.description.primary:
+            np_.proc = self.rendezvous.spawn(host, np_.name, np_.gn.spec.type, np_.gn.wiring.to_json())
+        else:
+            env = dict(os.environ, LIGHTSTAGE_LAUNCHER_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
+            cmd = [sys.executable, "-m", f"lightstage.nodes.{np_.gn.spec.type}", "--wiring", str(np_.wiring_path)]
+            np_.proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
         np_.state = "running"
         np_.ready = False
         np_.health = (True, "")  # a new process says its own
@@ -151,6 +173,12 @@ class Supervisor:
                 pass
         desc = {"graph_id": self.graph.graph_id, "file": d.file, "text": texts.get(d.file, ""), "includes": texts,
                 "overrides": d.overrides, "transport": d.transport,
+                "hosts": {h.name: {"address": h.address, "nodes": sorted(n for n in self.graph.nodes
+                                                                         if d.host_of(self.graph.nodes[n].decl) == h.name),
+                                   **({"clock_offset_ns": p.offset_ns, "clock_uncertainty_ns": p.uncertainty_ns}
+                                      if (p := (self.rendezvous.peers.get(h.name) if self.rendezvous else None))
+                                      else {"clock_offset_ns": 0, "clock_uncertainty_ns": 0})}
+                          for h in d.hosts.values()},
                 "nodes": {n: {"type": gn.spec.type, "namespace": gn.decl.namespace, "params": gn.params,
                               "publishes": gn.pubs, "subscribes": {p: t for p, (t, _) in gn.subs.items()}}
                           for n, gn in self.graph.nodes.items()},
@@ -163,7 +191,10 @@ class Supervisor:
             except (OSError, ValueError):
                 attached = {"graph_id": a.graph_id}
             desc["attached"] = attached
-        (Path(self.graph.run_dir) / "launch.json").write_text(json.dumps(desc, indent=1, default=str))
+        text = json.dumps(desc, indent=1, default=str)
+        (Path(self.graph.run_dir) / "launch.json").write_text(text)
+        if self.rendezvous is not None:  # the other hosts' recorders store it with their recordings too
+            self.rendezvous.setup(self.graph.graph_id, text)
 
     def start(self) -> None:
         self._write_description()
@@ -190,9 +221,14 @@ class Supervisor:
         poller.register(self.control, zmq.POLLIN)
         for s in self.introspection.sockets():
             poller.register(s, zmq.POLLIN)
+        if self.rendezvous is not None:
+            poller.register(self.rendezvous.sock, zmq.POLLIN)
         try:
             while not self.stopping:
                 events = dict(poller.poll(100))
+                if self.rendezvous is not None:
+                    for why in self.rendezvous.pump():
+                        say("host_lost", f"{why}: its nodes count as exited", "error")
                 if self.control in events:
                     self._handle_control()
                 self.introspection.handle(events)
@@ -220,7 +256,9 @@ class Supervisor:
                 decl = np_.gn.decl
                 how = f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
                 self._fail_commands_of(np_.name, f"node {np_.name} exited ({how}) before answering")
-                if (np_.rebind or code == EXIT_BIND_FAILED) and np_.rebinds < MAX_REBINDS and not self.stopping:
+                remote = isinstance(np_.proc, RemoteProcess)  # its host chose its endpoints: it cannot move
+                if ((np_.rebind or code == EXIT_BIND_FAILED) and np_.rebinds < MAX_REBINDS and not self.stopping
+                        and not remote):
                     self._move(np_)
                     continue
                 if decl.respawn.enabled and np_.restarts < decl.respawn.max_restarts:
@@ -268,7 +306,7 @@ class Supervisor:
                 continue
             if isinstance(msg, NodeHello):
                 np_.identity = ident
-            elif np_.identity != ident:
+            elif np_.identity != ident and not isinstance(msg, BindFailed):  # that one comes before any hello
                 self._refuse(f"{msg.SCHEMA} for node {msg.name!r} from a socket that did not say hello")
                 continue
             if isinstance(msg, NodeReady):
@@ -345,7 +383,7 @@ class Supervisor:
             if touched and other is not np_:
                 other.wiring_path.write_text(other.gn.wiring.to_json())  # for its own respawns
                 self._send_control(other, Reconnect(publisher=np_.name, old=old, endpoints=new))
-        self.introspection.reconnect(old, new)
+        self.introspection.reconnect(np_.name, old, new)
         say("moved", f"node {np_.name}: new endpoints {new['reliable']}, {new['lossy']}")
         self._spawn(np_)
 
@@ -385,6 +423,16 @@ class Supervisor:
 
     # ------------------------------------------------------------ shutdown
 
+    @staticmethod
+    def _signal(p: NodeProcess, sig: int) -> None:
+        if isinstance(p.proc, RemoteProcess):
+            p.proc.signal(sig)
+            return
+        try:
+            os.killpg(p.proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
     def _shutdown(self) -> None:
         say("stopping", f"stopping graph {self.graph.graph_id}: {self.stop_reason}")
         running = [p for p in self.procs.values() if p.proc is not None and p.proc.poll() is None]
@@ -395,10 +443,7 @@ class Supervisor:
             if not running:
                 break
             for p in running:
-                try:
-                    os.killpg(p.proc.pid, sig)
-                except ProcessLookupError:
-                    pass
+                self._signal(p, sig)
             deadline = time.monotonic() + wait_s
             signals = self._signals
             while time.monotonic() < deadline and any(p.proc.poll() is None for p in running):
@@ -414,12 +459,13 @@ class Supervisor:
                     p.proc.wait(timeout=1.0)
                 except subprocess.TimeoutExpired:
                     say("stuck", f"node {p.name} (pid {p.proc.pid}) would not die", "error")
-                try:
-                    os.killpg(p.proc.pid, signal.SIGKILL)  # stragglers of its group, if any
-                except (ProcessLookupError, PermissionError):
-                    pass
+                self._signal(p, signal.SIGKILL)  # stragglers of its group, if any
+        if self.rendezvous is not None:
+            self.rendezvous.close(self.stop_reason)
         self.control.close()
         self.introspection.close()
+        if self.gate is not None:
+            self.gate.close()
         self.zctx.term()
         shutil.rmtree(self.graph.run_dir, ignore_errors=True)
         say("stopped", f"graph {self.graph.graph_id} stopped")

@@ -9,6 +9,7 @@ import time
 
 from lightstage.tools.client import GraphClient, GraphError
 from lightstage.tools.launch import LaunchError, assign_endpoints, build, load
+from lightstage.tools.launch.hosts import HostsError
 from lightstage.tools.launch.registry import RunDirError, cleanup_stale
 from lightstage.tools.launch.supervisor import Supervisor
 from .common import fail, print_json, resolve_launch_file
@@ -24,6 +25,10 @@ def register(sub) -> None:
     p.add_argument("--show-args", action="store_true", help="print the arguments the launch file declares "
                    "(name, type, default, help), start nothing")
     p.add_argument("--id", help="graph id (default: random); tools find the graph by it")
+    p.add_argument("--host", metavar="NAME", help="a graph across hosts: run this host's share (default: the first "
+                   "host's, whose launcher the others join)")
+    p.add_argument("--join-timeout", type=float, default=600.0, metavar="S",
+                   help="a graph across hosts: how long the first host waits for the others (default 600 s)")
     p.add_argument("--attach", metavar="GRAPH", help="subscribe to the topics of this running graph too (its id; "
                    "'-' for the only one running)")
     p.set_defaults(func=run)
@@ -44,13 +49,40 @@ def run(args) -> int:
         return 2
     if args.check:
         print_json({
+            **({"hosts": {h.name: {"address": h.address, "port": h.port} for h in graph.description.hosts.values()}}
+               if graph.description.hosts else {}),
             "nodes": {n: {"type": g.spec.type, "params": g.params, "publishes": g.pubs,
+                          **({"host": graph.description.host_of(g.decl)} if graph.description.hosts else {}),
                           "subscribes": {p: {"topics": t, "mode": m} for p, (t, m) in g.subs.items()}}
                       for n, g in graph.nodes.items()},
             "topics": {t: {"schema": i.schema, "publishers": i.publishers, "subscribers": i.subscribers}
                        for t, i in graph.topics.items()}})
         return 0
-    return run_graph(graph, args.id)
+    desc = graph.description
+    if args.host and args.host not in desc.hosts:
+        return fail(f"--host {args.host}: the launch file declares "
+                    + (f"the hosts {', '.join(desc.hosts)}" if desc.hosts else "no hosts (it runs on this one)"))
+    if desc.hosts and args.host and args.host != desc.primary:
+        return run_host_share(desc, args.host)
+    return run_graph(graph, args.id, join_timeout_s=args.join_timeout)
+
+
+def run_host_share(desc, host: str) -> int:
+    """Run one host's nodes of a graph across hosts, for the first host's launcher."""
+    from lightstage.tools.launch import keys
+    from lightstage.tools.launch.hosts import HostLauncher
+    from lightstage.tools.launch.registry import run_base
+    from lightstage.tools.launch.supervisor import say
+    try:
+        mine = keys.host_keys()
+        primary_key = keys.allowed_keys().get(desc.primary)
+        if primary_key is None:
+            raise keys.KeysError(f"this host does not trust the first host {desc.primary!r} yet: `lightstage keys "
+                                 f"allow {desc.primary} ITS_HOST.KEY`")
+        cleanup_stale()
+        return HostLauncher(desc, host, mine, primary_key, run_base(), say).run()
+    except (keys.KeysError, RunDirError) as exc:
+        return fail(str(exc))
 
 
 def show_args(path) -> int:
@@ -76,15 +108,20 @@ def attached_graph(graph_id: str):
     return GraphClient(None if graph_id == "-" else graph_id).attachment()
 
 
-def run_graph(graph, graph_id: str | None = None, stop_after_s: float = 0.0) -> int:
+def run_graph(graph, graph_id: str | None = None, stop_after_s: float = 0.0, join_timeout_s: float = 600.0) -> int:
     """Wire and supervise ``graph`` until it stops; an attached graph's end stops it too."""
     try:
         cleanup_stale()
-        sup = Supervisor(assign_endpoints(graph, graph_id))
+        if graph.description.hosts:
+            sup = _supervisor_across_hosts(graph, graph_id, join_timeout_s)
+        else:
+            sup = Supervisor(assign_endpoints(graph, graph_id))
     except RunDirError as exc:
         return fail(str(exc))
     except FileExistsError:
         return fail(f"a graph with id {graph_id!r} is already running")
+    except HostsError as exc:
+        return fail(str(exc))
     if graph.attached is not None:  # the attached graph's publishers must let our reliable subscribers in
         users = {gn.wiring.user: gn.wiring.key for gn in graph.nodes.values()
                  if any(s.mode == "reliable" and set(s.publishers) & set(graph.external_publishers())
@@ -104,6 +141,36 @@ def run_graph(graph, graph_id: str | None = None, stop_after_s: float = 0.0) -> 
     if graph.attached is not None or stop_after_s:
         threading.Thread(target=_watch, args=(sup, graph, stop_after_s), daemon=True).start()
     return sup.run()
+
+
+def _supervisor_across_hosts(graph, graph_id, join_timeout_s: float) -> Supervisor:
+    """The first host's launcher: wait for the other hosts, measure their clocks, wire every node."""
+    import zmq
+    from lightstage.nodes.runtime.gate import Gate
+    from lightstage.tools.launch import keys
+    from lightstage.tools.launch.hosts import Rendezvous, check_clock_pairing
+    from lightstage.tools.launch.supervisor import say
+    try:
+        mine, allowed = keys.host_keys(), keys.allowed_keys()
+    except keys.KeysError as exc:
+        raise HostsError(str(exc)) from None
+    zctx = zmq.Context()
+    gate = Gate(zctx, {}, curve=True, hosts=allowed)
+    rendezvous = None
+    try:
+        rendezvous = Rendezvous(zctx, gate, graph.description, mine)
+        rendezvous.wait_for_hosts(join_timeout_s, say)
+        check_clock_pairing(graph, rendezvous.peers)
+        return Supervisor(assign_endpoints(graph, graph_id, hosts=rendezvous.peers), zctx=zctx, gate=gate,
+                          rendezvous=rendezvous)
+    except BaseException as exc:
+        if rendezvous is not None:
+            rendezvous.close(f"the first host's launcher stopped: {exc}")
+        gate.close()
+        zctx.term()
+        if isinstance(exc, zmq.ZMQError):
+            raise HostsError(f"cannot open the hosts channel: {exc}") from None
+        raise
 
 
 def _watch(sup, graph, stop_after_s: float) -> None:

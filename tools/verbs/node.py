@@ -33,7 +33,8 @@ def run_list(args) -> int:
         return 0
     for n in nodes:
         flags = ",".join(f for f, on in (("required", n["required"]), ("respawn", n["respawn"])) if on)
-        print(f"{n['name']:24s} {n['type']:18s} {n['state']:8s} pid={n['pid']} ready={n['ready']} "
+        where = f" host={n['host']}" if n.get("host") else ""  # a graph across hosts
+        print(f"{n['name']:24s} {n['type']:18s} {n['state']:8s}{where} pid={n['pid']} ready={n['ready']} "
               f"restarts={n['restarts']}" + (f" [{flags}]" if flags else "")
               + ("" if n["healthy"] else f"  NOT WORKING: {n['health']}"))
     return 0
