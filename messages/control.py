@@ -24,6 +24,7 @@ message             direction   meaning
 ``Reconnect``       -> node     publisher P moved: disconnect old endpoints, connect new
 ``Admit``           -> node     also let these reliable subscribers in (an attached graph)
 ``PeerRestarted``   -> node     node N was restarted (its state is new)
+``ClockOffsets``    -> node     the hosts' clocks as seen from the node's host, measured again
 ==================  ==========  ==================================================
 
 A node proves who it is with the ``token`` the launcher wrote into its
@@ -221,6 +222,18 @@ class PeerRestarted(Message):
 
 @register(registry="control")
 @dataclass
+class ClockOffsets(Message):
+    """A graph across hosts measured the hosts' clocks again: host -> [offset_ns, uncertainty_ns] (that host's
+    clock minus the receiving node's host's)."""
+
+    SCHEMA = "ClockOffsets"
+    VERSION = 1
+
+    clocks: dict[str, list[int]]
+
+
+@register(registry="control")
+@dataclass
 class Query(Message):
     """A tool's request to the launcher: ``op`` (graph, nodes, topics, topic_info, logs, command, shutdown) and
     its ``args``; see ``messages/CONTROL.md``."""
@@ -350,7 +363,7 @@ class HostBye(Message):
 
 #: What each side may receive.
 TO_LAUNCHER = (NodeHello, NodeReady, NodeHealth, CommandReply, NodeBye, BindFailed)
-TO_NODE = (GraphReady, NodeCommand, NodeShutdown, Reconnect, Admit, PeerRestarted)
+TO_NODE = (GraphReady, NodeCommand, NodeShutdown, Reconnect, Admit, PeerRestarted, ClockOffsets)
 TO_PRIMARY = (HostJoin, ClockEcho, NodeStarted, NodeExited, HostAlive, HostBye)
 TO_HOST = (HostSetup, ClockProbe, SpawnNode, SignalNodes, HostAlive, HostBye)
 HOSTS_TOPIC = "hosts"

@@ -74,6 +74,7 @@ class CameraNode(NodeLogic):
         self.black_level = self.params["black_level"]
         self.linearity: str | None = None  # this session's verdict, from its first frame
         self.preparing: dict | None = None  # session, stage, done, total while a session is being prepared
+        self.settle_s = 0.0  # the session's: the most a clock across hosts may be off
         self._held: list[tuple[LightState, object]] = []  # light states (and their meta) that came while preparing
         self.ctx.call_every(PREPARING_NOTICE_S, self._say_preparing)
         self.response = None
@@ -135,6 +136,7 @@ class CameraNode(NodeLogic):
             if self.session and self.session != msg.session:
                 self.earlier_sessions.append(self.session)
             self.session, self.delivered_step = msg.session, -1
+            self.settle_s = msg.settle_s
             self._prepare(msg)
         elif isinstance(msg, LightState):
             if self.preparing is not None:
@@ -147,7 +149,7 @@ class CameraNode(NodeLogic):
                                      f"{msg.polarization}, attempt {msg.attempt}) of session {msg.session}: {stale}",
                                      session=msg.session, step=msg.step, skipped=self.stale_states)
                 return
-            self._capture(msg, self.ctx.clock_offset_ns(meta.source) if meta is not None else 0)
+            self._capture(msg, self.ctx.clock(meta.source) if meta is not None else (0, 0))
 
     def _prepare(self, start: SessionStart) -> None:
         """Get ready for a session on the worker thread, then tell the light controller (FrameNotice READY)."""
@@ -259,13 +261,18 @@ class CameraNode(NodeLogic):
                              linearity=self.linearity, findings=findings)
         return self.linearity
 
-    def _capture(self, state: LightState, clock_offset_ns: int = 0):
-        # The latch stamp is wall-clock, of the light controller's host (``clock_offset_ns`` ahead of ours:
-        # a graph across hosts measured it); frame timestamps are on our monotonic clock.
-        latch_mono = time.monotonic() - (time.time_ns() - (state.capture_ns - clock_offset_ns)) / 1e9
+    def _capture(self, state: LightState, clock: tuple[int, int] = (0, 0)):
+        # The latch stamp is wall-clock, of the light controller's host (``clock`` = its offset ahead of ours and
+        # how well that is known: a graph across hosts measures it); frame timestamps are on our monotonic clock.
+        offset_ns, uncertainty_ns = clock
+        latch_mono = time.monotonic() - (time.time_ns() - (state.capture_ns - offset_ns)) / 1e9
         try:
             if not self.available:
                 raise CameraUnavailable(self.error or "camera not open")
+            if uncertainty_ns > self.settle_s * 1e9:
+                raise CaptureFailed(f"the light controller's clock is known only to +-{uncertainty_ns / 1e6:.3f} ms, "
+                                    f"more than the settle time {self.settle_s * 1e3:.3f} ms: a frame cannot be paired "
+                                    f"with its light state")
             shots = self._shots(state, latch_mono)
         except (CaptureFailed, CameraUnavailable) as exc:
             self.failures += 1

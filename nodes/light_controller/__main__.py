@@ -101,6 +101,12 @@ class LightController(NodeLogic):
         """The running session's progress (None when idle)."""
         return self.sequencer.session
 
+    def _session_calibration(self) -> dict:
+        """What the rig file measured, and (a graph across hosts) the hosts' clocks at this session's start,
+        as seen from this node's host, which stamps the latches."""
+        clocks = self.ctx.host_clocks()
+        return {**self.calibration, **({"clocks": clocks} if clocks else {})}
+
     # ------------------------------------------------------------ the machine's actions
 
     def _execute(self, action):
@@ -112,7 +118,7 @@ class LightController(NodeLogic):
                 pattern_set=setup["pattern_set"], patterns=list(program.patterns),
                 polarizations=list(setup["polarizations"]), cameras=list(action.cameras),
                 layout=self.layout.to_dict(), layout_hash=self.layout.hash, bit_depth=p["bit_depth"],
-                settle_s=p["settle_s"], calibration=dict(self.calibration), scene=dict(setup["scene"]),
+                settle_s=p["settle_s"], calibration=self._session_calibration(), scene=dict(setup["scene"]),
                 backend=self.backend.name, session=action.session, capture_ns=time.time_ns()))
         elif isinstance(action, sq.Show):
             levels = self._program(self.setups[action.session]["pattern_set"]).levels_of(action.pattern)

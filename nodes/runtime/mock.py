@@ -44,8 +44,11 @@ class MockContext(Context):
             raise KeyError(f"{self.name} has no publication port {port!r}")
         return resolve_topic(self._remap.get(port, pubs[port].topic), self.namespace, self.name)
 
-    def clock_offset_ns(self, source: str) -> int:
-        return 0  # one host
+    def clock(self, source: str) -> tuple[int, int]:
+        return 0, 0  # one host
+
+    def host_clocks(self) -> dict:
+        return {}
 
     def subscribed_topics(self, port: str) -> list[str]:
         raw = self._remap.get(port, self.spec.subscribes[port].topic)

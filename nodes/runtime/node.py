@@ -39,8 +39,8 @@ from typing import Any, Callable
 
 import zmq
 
-from lightstage.messages.control import (TO_NODE, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
-                                        NodeHealth, NodeHello, NodeReady, NodeShutdown, PeerRestarted, Reconnect,
+from lightstage.messages.control import (TO_NODE, Admit, BindFailed, ClockOffsets, CommandReply, GraphReady, NodeBye,
+                                        NodeCommand, NodeHealth, NodeHello, NodeReady, NodeShutdown, PeerRestarted, Reconnect,
                                         decode_control, encode_control, plain)
 from lightstage.messages.types import Log, Stats
 from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
@@ -185,9 +185,15 @@ class Context:
         raise NotImplementedError
     def topic(self, port: str) -> str: raise NotImplementedError
 
-    def clock_offset_ns(self, source: str) -> int:
-        """How far the clock of ``source``'s host is ahead of this node's (0 on one host): subtract it from that
-        node's wall-clock stamps to put them on this host's clock."""
+    def clock(self, source: str) -> tuple[int, int]:
+        """``(offset_ns, uncertainty_ns)``: how far the clock of node ``source``'s host is ahead of this node's
+        (0, 0 on one host): subtract the offset from that node's wall-clock stamps to put them on this host's
+        clock. A graph across hosts measures it at start and again every few seconds."""
+        raise NotImplementedError
+
+    def host_clocks(self) -> dict:
+        """A graph across hosts: ``{"host": this node's host, "offsets": {host: [offset_ns, uncertainty_ns]}}``
+        as seen from it (what a session records); empty on one host."""
         raise NotImplementedError
 
     def subscribed_topics(self, port: str) -> list[str]: raise NotImplementedError
@@ -259,9 +265,15 @@ class NodeRunner(Context):
         except KeyError:
             raise KeyError(f"{self.name} has no publication port {port!r}") from None
 
-    def clock_offset_ns(self, source: str) -> int:
+    def clock(self, source: str) -> tuple[int, int]:
         host = self.wiring.hosts.get(source)
-        return int(self.wiring.clocks.get(host, (0, 0))[0]) if host else 0
+        offset, uncertainty = self.wiring.clocks.get(host, (0, 0)) if host else (0, 0)
+        return int(offset), int(uncertainty)
+
+    def host_clocks(self) -> dict:
+        if not self.wiring.hosts:
+            return {}
+        return {"host": self.wiring.hosts.get(self.name, ""), "offsets": {h: list(v) for h, v in self.wiring.clocks.items()}}
 
     def subscribed_topics(self, port: str) -> list[str]:
         for s in self.wiring.subscriptions:
@@ -454,6 +466,8 @@ class NodeRunner(Context):
             elif isinstance(msg, Admit):
                 if self.gate is not None:
                     self.gate.admit(msg.users)
+            elif isinstance(msg, ClockOffsets):
+                self.wiring.clocks = {h: list(v) for h, v in msg.clocks.items()}
             elif isinstance(msg, PeerRestarted):
                 self._call(self.logic.on_peer_restarted, msg.node, msg.how, list(msg.subscribes))
 

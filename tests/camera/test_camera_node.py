@@ -89,3 +89,23 @@ def test_a_realtime_sim_camera_delivers_when_a_triggered_sensor_would():
     assert 0.14 <= took < 0.5, took
     assert [f.exposure_s for f in ctx.of("frames")] == [0.08, 0.04]
     assert node.stats_extra()["late_frames"] == 0
+
+
+def test_a_light_state_stamped_on_a_clock_less_certain_than_the_settle_time_is_not_paired():
+    """A graph across hosts: the light controller's latch stamp is on another host's clock; when that clock
+    is known less well than the settle time, which frame followed the latch cannot be told."""
+    from types import SimpleNamespace
+    ctx = MockContext(SPEC, "cam0")
+    node = CameraNode(ctx, SPEC.resolve_params({"width": 24, "height": 24}))
+    node.on_start()
+    settled = SessionStart(**{**start("s1").__dict__, "settle_s": 0.005})
+    node.on_message("session", settled, None)
+    lights = SimpleNamespace(source="lights")
+    ctx.clock = lambda source: (250_000, 1_000_000)  # +0.25 ms, known to +-1 ms < 5 ms: paired
+    node.on_message("state", state("s1", 0), lights)
+    ctx.clock = lambda source: (250_000, 9_000_000)  # +-9 ms > 5 ms
+    node.on_message("state", state("s1", 1), lights)
+    assert [f.step for f in ctx.of("frames")] == [0]
+    failed = [n for n in ctx.of("notices") if n.status == "error"]
+    assert [n.step for n in failed] == [1] and "known only to +-9.000 ms, more than the settle time 5.000 ms" in \
+        failed[0].detail

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from lightstage.messages.recording import open_recording
+from lightstage.messages.wire import decode
 from lightstage.nodes.roughness.mapfiles import read_maps
 from lightstage.tools.client import GraphClient, GraphError
 from lightstage.tools.verbs.capture import capture
@@ -50,7 +51,7 @@ nodes:
     params: {{output_dir: "{maps}"}}
   - name: recorder
     type: recorder{host}
-    params: {{output_dir: "{rec}", name: session}}
+    params: {{output_dir: "{rec}", name: session, chunk_mb: 0.01}}  # small chunks: on disk while it runs
 """
 HOSTS = """\
 hosts:
@@ -206,6 +207,12 @@ def test_maps_across_hosts_equal_a_single_host_run_bit_for_bit(two_hosts, launch
     # one machine's clock seen through a veth pair: the offset is within the round trip's uncertainty
     assert 0 < hosts["compute"]["clock_uncertainty_ns"] < 50e6
     assert abs(hosts["compute"]["clock_offset_ns"]) <= hosts["compute"]["clock_uncertainty_ns"] + 1e6
+    # and each session records the clocks at its start, as the light controller's host saw them
+    start = next(decode([m.topic.encode(), *m.payload()])[0] for m in rec.messages(["lights/session"]))
+    clocks = start.calibration["clocks"]
+    assert clocks["host"] == "stage" and clocks["offsets"]["stage"] == [0, 0]
+    offset, uncertainty = clocks["offsets"]["compute"]
+    assert 0 < uncertainty < 50e6 and abs(offset) <= uncertainty + 1e6
 
 
 def test_peers_without_a_known_key_are_refused_and_counted(two_hosts):

@@ -206,3 +206,72 @@ def test_keys_and_a_host_with_another_description_is_refused(tmp_path, run_dir):
     assert joining.returncode == 1 and "read a different launch description" in out, out
     assert first.returncode == 1
     assert "did not join within 4 s" in first.stderr and "read a different launch description" in first.stderr
+
+
+def test_the_primary_measures_a_joined_hosts_clock_and_measures_it_again(tmp_path, monkeypatch):
+    """The hosts channel on loopback: a host whose clock runs 3 ms ahead joins (over CURVE, with its host key),
+    the primary measures the offset to within its uncertainty; the host's clock then jumps to 7 ms ahead and
+    the next measurement follows."""
+    import threading
+
+    from lightstage.messages.control import (HOSTS_TOPIC, TO_HOST, ClockEcho, ClockProbe, HostJoin,
+                                             decode_control, encode_control)
+    from lightstage.nodes.runtime.gate import curve_client
+    from lightstage.tools.launch import hosts as hosts_mod
+    from lightstage.tools.launch.hosts import Rendezvous, description_digest
+
+    port = 20000 + (os.getpid() + 7) % 20000
+    path = tmp_path / "g.yaml"
+    path.write_text("hosts:\n  a: {address: 127.0.0.1, port: %d}\n  b: {address: 127.0.0.1}\nnodes:\n"
+                    "  - {name: sink, type: counting_sink, host: b}\n" % port)
+    desc = load(path)
+    primary_keys, host_keys = KeyPair.new(), KeyPair.new()
+    ctx = zmq.Context()
+    gate = Gate(ctx, {}, curve=True, hosts={"b": host_keys.public})
+    rv = Rendezvous(ctx, gate, desc, primary_keys)
+    ahead_ns = [3_000_000]
+    stop = threading.Event()
+
+    def host_b():
+        c = zmq.Context()
+        s = c.socket(zmq.DEALER)
+        curve_client(s, host_keys, primary_keys.public)
+        s.connect(f"tcp://127.0.0.1:{port}")
+        s.send_multipart(encode_control(HostJoin(host="b", digest=description_digest(desc),
+                                                 binds={"sink": {"reliable": "tcp://127.0.0.1:1", "lossy": "tcp://127.0.0.1:2"}},
+                                                 pid=os.getpid()), source="b", pub_id=1, seq=0, topic=HOSTS_TOPIC))
+        seq = 1
+        while not stop.is_set():
+            if not s.poll(20):
+                continue
+            msg, _ = decode_control(s.recv_multipart(), TO_HOST, topic=HOSTS_TOPIC)
+            if isinstance(msg, ClockProbe):
+                s.send_multipart(encode_control(ClockEcho(id=msg.id, sent_ns=msg.sent_ns,
+                                                          host_ns=time.time_ns() + ahead_ns[0]),
+                                                source="b", pub_id=1, seq=seq, topic=HOSTS_TOPIC))
+                seq += 1
+        s.close(0)
+        c.term()
+
+    t = threading.Thread(target=host_b, daemon=True)
+    t.start()
+    try:
+        rv.wait_for_hosts(20, lambda *a, **k: None)
+        peer = rv.peers["b"]
+        assert peer.uncertainty_ns < 20e6 and abs(peer.offset_ns - 3_000_000) <= peer.uncertainty_ns
+        assert gate.counters()["accepted"] >= 1
+        ahead_ns[0] = 7_000_000
+        monkeypatch.setattr(hosts_mod, "CLOCK_PERIOD_S", 0.0)
+        peer.next_burst = 0.0
+        deadline = time.monotonic() + 20
+        while "b" not in rv.clocks_measured:
+            assert time.monotonic() < deadline, "never measured again"
+            rv.sock.poll(20)
+            rv.pump()
+        assert abs(peer.offset_ns - 7_000_000) <= peer.uncertainty_ns
+    finally:
+        stop.set()
+        t.join(5)
+        rv.close("done")
+        gate.close()
+        ctx.destroy(0)

@@ -43,6 +43,7 @@ from lightstage.nodes.runtime.transport import tcp_link_settings
 from .parse import LaunchDescription
 
 CLOCK_PROBES = 16
+CLOCK_PERIOD_S = 10.0  # clocks drift: measured again this often (CLOCK_PROBES round trips, one at a time)
 HEARTBEAT_S = 1.0
 
 
@@ -77,6 +78,10 @@ class HostPeer:
     uncertainty_ns: int = 0
     last_heard: float = field(default_factory=time.monotonic)
     lost: bool = False
+    #: the measuring again: the probe on its way (id, sent_ns), the samples so far, when the next burst starts
+    probe: tuple[int, int] | None = None
+    samples: list = field(default_factory=list)
+    next_burst: float = 0.0
 
 
 class RemoteProcess:
@@ -116,6 +121,8 @@ class Rendezvous:
         self._pub_id = new_pub_id()
         self._seq = itertools.count()
         self._last_beat = 0.0
+        self._probe_ids = itertools.count(1 << 20)  # after the join's
+        self.clocks_measured: list[str] = []  # hosts measured again since the supervisor last looked
         primary = desc.hosts[desc.primary]
         self.sock = zctx.socket(zmq.ROUTER)
         self.sock.setsockopt(zmq.LINGER, 500)
@@ -160,6 +167,7 @@ class Rendezvous:
                 self._receive(joining=True)
         for peer in self.peers.values():
             self._measure_clock(peer)
+            peer.next_burst = time.monotonic() + CLOCK_PERIOD_S
             say("joined", f"host {peer.name} joined: clock offset {peer.offset_ns / 1e6:+.3f} ms "
                 f"+- {peer.uncertainty_ns / 1e6:.3f} ms", host=peer.name, offset_ns=peer.offset_ns,
                 uncertainty_ns=peer.uncertainty_ns)
@@ -205,6 +213,9 @@ class Rendezvous:
             peer.last_heard = time.monotonic()
             if isinstance(msg, ClockEcho) and msg.id == want_echo:
                 echo = msg
+            elif isinstance(msg, ClockEcho) and peer.probe is not None and msg.id == peer.probe[0]:
+                peer.samples.append((peer.probe[1], msg.host_ns, time.time_ns()))
+                peer.probe = None
             elif isinstance(msg, NodeStarted) and msg.name in self.procs:
                 self.procs[msg.name].pid = msg.pid
             elif isinstance(msg, NodeExited) and msg.name in self.procs:
@@ -256,7 +267,22 @@ class Rendezvous:
             if not peer.lost and now - peer.last_heard > timeout:
                 self._lose(peer, f"host {peer.name} unheard for {timeout:g} s")
                 lost.append(self.lost_reason)
+            self._probe_again(peer, now)
         return lost
+
+    def _probe_again(self, peer: HostPeer, now: float) -> None:
+        """Measure a host's clock again, one probe at a time, without stopping the loop."""
+        if peer.lost or now < peer.next_burst:
+            return
+        if peer.probe is not None and time.time_ns() - peer.probe[1] > 2e9:
+            peer.probe = None  # lost with a broken link: the next one
+        if len(peer.samples) >= CLOCK_PROBES:
+            peer.offset_ns, peer.uncertainty_ns = clock_estimate(peer.samples)
+            peer.samples, peer.next_burst = [], now + CLOCK_PERIOD_S
+            self.clocks_measured.append(peer.name)
+        elif peer.probe is None:
+            peer.probe = (next(self._probe_ids), time.time_ns())
+            self.send(peer.name, ClockProbe(id=peer.probe[0], sent_ns=peer.probe[1]))
 
     def setup(self, graph_id: str, launch_json: str) -> None:
         for h in self.peers:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import zmq
 
-from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, CommandReply, GraphReady, NodeBye, NodeCommand,
+from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, ClockOffsets, CommandReply, GraphReady, NodeBye, NodeCommand,
                               NodeHealth, NodeHello, NodeReady, PeerRestarted, Reconnect, decode_control, encode_control, plain)
 from lightstage.messages.wire import DecodeError, new_pub_id
 from lightstage.nodes.runtime.gate import CONTROL, Gate, curve_server
@@ -229,6 +229,8 @@ class Supervisor:
                 if self.rendezvous is not None:
                     for why in self.rendezvous.pump():
                         say("host_lost", f"{why}: its nodes count as exited", "error")
+                    if self.rendezvous.clocks_measured:
+                        self._clocks_measured()
                 if self.control in events:
                     self._handle_control()
                 self.introspection.handle(events)
@@ -356,6 +358,20 @@ class Supervisor:
             say("ready", f"graph ready: {len(self.procs)} nodes, query endpoint {self.graph.query}"
                 + ("; not able to work: " + "; ".join(f"{n} ({why})" for n, why in unhealthy.items())
                    if unhealthy else ""), "warning" if unhealthy else "info")
+
+    def _clocks_measured(self) -> None:
+        """Hosts' clocks measured again: every node gets them as seen from its host (a session records them)."""
+        from .graph import clocks_seen_from
+        rv, desc = self.rendezvous, self.graph.description
+        for host in rv.clocks_measured:
+            p = rv.peers[host]
+            say("clock", f"host {host}: clock offset {p.offset_ns / 1e6:+.3f} ms +- {p.uncertainty_ns / 1e6:.3f} ms",
+                "debug", host=host, offset_ns=p.offset_ns, uncertainty_ns=p.uncertainty_ns)
+        rv.clocks_measured.clear()
+        for np_ in self.procs.values():
+            clocks = clocks_seen_from(desc.host_of(np_.gn.decl), desc.primary, rv.peers)
+            np_.gn.wiring.clocks = clocks  # for its respawns
+            self._send_control(np_, ClockOffsets(clocks=clocks))
 
     def _broadcast(self, msg, but: str = "") -> None:
         for p in self.procs.values():
