@@ -11,6 +11,10 @@ $(STAMP): pyproject.toml
 		{ echo "installing Debian's chromium (the console's browser tests)"; \
 		  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
 		echo "warning: could not install chromium; the console's browser test will fail"
+	@command -v ip >/dev/null || \
+		{ echo "installing iproute2 (the network namespaces of the tests across hosts)"; \
+		  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2 >/dev/null; } || \
+		echo "warning: could not install iproute2; the tests across hosts will be skipped"
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,pylon]'
