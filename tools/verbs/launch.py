@@ -122,9 +122,11 @@ def run_graph(graph, graph_id: str | None = None, stop_after_s: float = 0.0, joi
         return fail(f"a graph with id {graph_id!r} is already running")
     except HostsError as exc:
         return fail(str(exc))
-    if graph.attached is not None:  # the attached graph's publishers must let our reliable subscribers in
-        users = {gn.wiring.user: gn.wiring.key for gn in graph.nodes.values()
-                 if any(s.mode == "reliable" and set(s.publishers) & set(graph.external_publishers())
+    if graph.attached is not None:  # the attached graph's publishers must let our subscribers in
+        # ipc: the reliable ones (PLAIN secrets; the lossy sockets are open); CURVE: every one, by public key
+        users = {gn.wiring.user: gn.wiring.curve["public"] if gn.wiring.curve else gn.wiring.key
+                 for gn in graph.nodes.values()
+                 if any((s.mode == "reliable" or gn.wiring.curve) and set(s.publishers) & set(graph.external_publishers())
                         for s in gn.wiring.subscriptions)}
         try:
             GraphClient(info={"query": graph.attached.query}).request("admit", users=users)
