@@ -260,12 +260,33 @@ def test_a_broken_link_loses_that_session_cleanly_and_the_next_one_works(two_hos
         info = client.request("topic_info", topic="cam0/frames")
         return next(s for s in info["subscribers"] if s["node"] == "separator")
 
-    started = capture(client, session="cut", wait=False, timeout_s=30)
+    import threading
+    result = {}
+
+    def cut_session():
+        try:
+            result["out"] = capture(client, session="cut", maps=True, timeout_s=120)
+        except GraphError as exc:
+            result["error"] = str(exc)
+    t = threading.Thread(target=cut_session)
+    t.start()
+
+    def session_started():
+        try:
+            return client.command("lights", "result", {"session": "cut"}, timeout_s=5.0)
+        except GraphError:  # not yet
+            return None
+    wait_until(session_started)
     link(False)
     try:
         time.sleep(8)  # longer than the heartbeat timeout (4 s): the hosts drop each other's connections
     finally:
         link(True)
+    t.join(120)
+    started = {"session": "cut"}
+    # the operator hears of it, without waiting out the timeout: the session's maps will not come, and why
+    out = result.get("out") or {}
+    assert "the link to host compute was down" in (out.get("maps_failed") or {}).get("cam0", ""), result
     # the other host's nodes answer again once their connections are made again (commands sent meanwhile
     # are lost with the link: a tool asks again)
     answer = wait_for_answer(client, "roughness", {"session": started["session"]}, timeout_s=30)
@@ -284,6 +305,13 @@ def test_a_broken_link_loses_that_session_cleanly_and_the_next_one_works(two_hos
         time.sleep(0.3)
     assert separator_frames()["drops"] > 0, separator_frames()
     assert "Traceback" not in two_hosts["stage"].output + two_hosts["compute"].output
+
+
+def wait_until(fn, timeout_s: float = 30.0):
+    deadline = time.monotonic() + timeout_s
+    while not fn():
+        assert time.monotonic() < deadline, "condition not met"
+        time.sleep(0.02)
 
 
 def wait_for_answer(client, node: str, args: dict, timeout_s: float) -> dict:

@@ -45,6 +45,8 @@ from .parse import LaunchDescription
 CLOCK_PROBES = 16
 CLOCK_PERIOD_S = 10.0  # clocks drift: measured again this often (CLOCK_PROBES round trips, one at a time)
 HEARTBEAT_S = 1.0
+OUTAGE_S = 4.0  # a host unheard this long had its link down; the sockets' heartbeat timeout is the same (see
+#              tcp_link_settings): their queues were dropped, so what crossed the link meanwhile is lost
 
 
 def description_digest(desc: LaunchDescription) -> str:
@@ -82,6 +84,8 @@ class HostPeer:
     probe: tuple[int, int] | None = None
     samples: list = field(default_factory=list)
     next_burst: float = 0.0
+    #: the link's outages, wall-clock [start, end] (end None: still down); a session spanning one lost data
+    outages: list = field(default_factory=list)
 
 
 class RemoteProcess:
@@ -211,6 +215,8 @@ class Rendezvous:
             if peer is None:
                 continue
             peer.last_heard = time.monotonic()
+            if peer.outages and peer.outages[-1][1] is None:
+                peer.outages[-1][1] = time.time()  # the link is back
             if isinstance(msg, ClockEcho) and msg.id == want_echo:
                 echo = msg
             elif isinstance(msg, ClockEcho) and peer.probe is not None and msg.id == peer.probe[0]:
@@ -267,6 +273,9 @@ class Rendezvous:
             if not peer.lost and now - peer.last_heard > timeout:
                 self._lose(peer, f"host {peer.name} unheard for {timeout:g} s")
                 lost.append(self.lost_reason)
+            silent = now - peer.last_heard
+            if silent > OUTAGE_S and not (peer.outages and peer.outages[-1][1] is None):
+                peer.outages.append([time.time() - silent, None])
             self._probe_again(peer, now)
         return lost
 
@@ -283,6 +292,14 @@ class Rendezvous:
         elif peer.probe is None:
             peer.probe = (next(self._probe_ids), time.time_ns())
             self.send(peer.name, ClockProbe(id=peer.probe[0], sent_ns=peer.probe[1]))
+
+    def links(self) -> dict:
+        """Each joined host's link as the ``graph`` query reports it."""
+        now = time.monotonic()
+        return {p.name: {"heard_s_ago": round(now - p.last_heard, 3), "lost": p.lost,
+                         "outages": [list(o) for o in p.outages[-20:]],
+                         "clock_offset_ns": p.offset_ns, "clock_uncertainty_ns": p.uncertainty_ns}
+                for p in self.peers.values()}
 
     def setup(self, graph_id: str, launch_json: str) -> None:
         for h in self.peers:

@@ -155,7 +155,8 @@ class Introspection:
         return {"graph_id": self.graph.graph_id, "file": self.graph.description.file, "ready": sup.graph_ready,
                 "pid": os.getpid(), "uptime_s": time.time() - sup.started, "log_drops": self.log_drops,
                 "control_errors": sup.control_errors, "query_errors": self.query_errors,
-                "nodes": len(sup.procs), "topics": len(self.graph.topics)}
+                "nodes": len(sup.procs), "topics": len(self.graph.topics),
+                **({"hosts": sup.rendezvous.links()} if sup.rendezvous is not None else {})}
 
     def _q_nodes(self, args, reply) -> list:
         out = []

@@ -30,13 +30,14 @@ from pathlib import Path
 
 import zmq
 
-from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, ClockOffsets, CommandReply, GraphReady, NodeBye, NodeCommand,
-                              NodeHealth, NodeHello, NodeReady, PeerRestarted, Reconnect, decode_control, encode_control, plain)
+from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, ClockOffsets, CommandReply, GraphReady, NodeBye,
+                                         NodeCommand, NodeHealth, NodeHello, NodeReady, PeerRestarted, Reconnect,
+                                         decode_control, encode_control, plain)
 from lightstage.messages.wire import DecodeError, new_pub_id
 from lightstage.nodes.runtime.gate import CONTROL, Gate, curve_server
 from lightstage.nodes.runtime.node import Logger
-from .graph import Graph, GraphNode, new_endpoints
 from lightstage.nodes.runtime.transport import tcp_link_settings
+from .graph import Graph, GraphNode, new_endpoints
 from .hosts import RemoteProcess
 from .registry import write_entry
 
@@ -173,12 +174,7 @@ class Supervisor:
                 pass
         desc = {"graph_id": self.graph.graph_id, "file": d.file, "text": texts.get(d.file, ""), "includes": texts,
                 "overrides": d.overrides, "transport": d.transport,
-                "hosts": {h.name: {"address": h.address, "nodes": sorted(n for n in self.graph.nodes
-                                                                         if d.host_of(self.graph.nodes[n].decl) == h.name),
-                                   **({"clock_offset_ns": p.offset_ns, "clock_uncertainty_ns": p.uncertainty_ns}
-                                      if (p := (self.rendezvous.peers.get(h.name) if self.rendezvous else None))
-                                      else {"clock_offset_ns": 0, "clock_uncertainty_ns": 0})}
-                          for h in d.hosts.values()},
+                "hosts": self._hosts_as_run(),
                 "nodes": {n: {"type": gn.spec.type, "namespace": gn.decl.namespace, "params": gn.params,
                               "publishes": gn.pubs, "subscribes": {p: t for p, (t, _) in gn.subs.items()}}
                           for n, gn in self.graph.nodes.items()},
@@ -195,6 +191,19 @@ class Supervisor:
         (Path(self.graph.run_dir) / "launch.json").write_text(text)
         if self.rendezvous is not None:  # the other hosts' recorders store it with their recordings too
             self.rendezvous.setup(self.graph.graph_id, text)
+
+    def _hosts_as_run(self) -> dict:
+        """A graph across hosts: each host's address, nodes and clock offset (the first host's is 0 +- 0)."""
+        d = self.graph.description
+        peers = self.rendezvous.peers if self.rendezvous is not None else {}
+        out = {}
+        for h in d.hosts.values():
+            p = peers.get(h.name)
+            out[h.name] = {"address": h.address,
+                           "nodes": sorted(n for n, gn in self.graph.nodes.items() if d.host_of(gn.decl) == h.name),
+                           "clock_offset_ns": p.offset_ns if p else 0,
+                           "clock_uncertainty_ns": p.uncertainty_ns if p else 0}
+        return out
 
     def start(self) -> None:
         self._write_description()

@@ -36,6 +36,7 @@ def find_node(client: GraphClient, node_type: str, name: str | None) -> str:
 
 
 COMMAND_S = 30.0  # one command's deadline, within the overall timeout
+POLL_COMMAND_S = 10.0  # a `result` poll's: the roughness node answers it while it computes
 
 
 def capture(client: GraphClient, *, node: str | None = None, session: str | None = None, wait: bool = True,
@@ -51,10 +52,10 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
     """
     deadline = time.monotonic() + timeout_s
 
-    def ask(target: str, name: str, args: dict | None = None):
+    def ask(target: str, name: str, args: dict | None = None, limit_s: float = COMMAND_S):
         left = deadline - time.monotonic()
         try:
-            return client.command(target, name, args, timeout_s=max(1.0, min(COMMAND_S, left)))
+            return client.command(target, name, args, timeout_s=max(1.0, min(limit_s, left)))
         except GraphError as exc:
             raise GraphError(f"{target} {name!r}: {exc}") from None
 
@@ -63,6 +64,7 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
     args = dict(setup or {})
     if session:
         args["session"] = session
+    began = time.time()
     started = ask(lights, "capture", args)
     sid = started["session"]
     out = {"session": sid, "node": lights, "steps": started["steps"]}
@@ -96,8 +98,8 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
         while set(got) < expected:
             nodes = {n["name"]: n for n in client.request("nodes") if n["type"] == "roughness"}
             for m in nodes:
-                try:
-                    answer = ask(m, "result", {"session": sid})
+                try:  # a poll: not answered soon, asked again (its host may be cut off: see link_outages)
+                    answer = ask(m, "result", {"session": sid}, limit_s=POLL_COMMAND_S)
                 except GraphError as exc:
                     unanswered[m] = str(exc)  # restarting: asked again below
                     continue
@@ -107,6 +109,12 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
                     if progress is not None and cam not in got:
                         progress(f"{cam} {pr['stage']}", pr["done"], pr["total"])
             if set(got) >= expected:
+                break
+            cut = link_outages(client, began)
+            if cut:  # a graph across hosts: what crossed a broken link during the session is gone
+                for cam in expected - set(got):
+                    got[cam] = {"error": f"{cut} during the session: what crossed it meanwhile is lost, so its maps "
+                                         f"will not be made (capture again)"}
                 break
             lost = [n for name, n in nodes.items() if n["restarts"] > restarts.get(name, 0) and n["ready"]]
             if lost:  # a new process that never saw the session: those maps will not come
@@ -125,6 +133,21 @@ def capture(client: GraphClient, *, node: str | None = None, session: str | None
         if failed:
             out["maps_failed"] = failed
     return out
+
+
+def link_outages(client: GraphClient, since: float) -> str:
+    """A graph across hosts: which host's link was down after ``since`` (wall clock), said for a person; ''."""
+    try:
+        links = client.request("graph").get("hosts") or {}
+    except GraphError:
+        return ""
+    said = []
+    for host, link in sorted(links.items()):
+        for start, end in link.get("outages", []):
+            if end is None or end >= since:
+                how = "is down" if end is None else f"was down for {end - start:.1f} s"
+                said.append(f"the link to host {host} {how} (since {time.strftime('%H:%M:%S', time.localtime(start))})")
+    return "; ".join(said)
 
 
 def recordings(client: GraphClient, session: str) -> dict:
