@@ -446,7 +446,18 @@ class HostLauncher:
 
     def _spawn(self, msg: SpawnNode) -> None:
         from lightstage.nodes.runtime.wiring import Wiring
-        wiring = Wiring.from_json(msg.wiring)
+        mine = {d.fqname: d.type for d in self.desc.nodes if self.desc.host_of(d) == self.host}
+        if mine.get(msg.name) != msg.type or self.run_dir is None:  # only what this host's launch file says
+            self.say("refused", f"the graph's launcher asked for node {msg.name!r} ({msg.type}), which is not one of "
+                     f"this host's ({', '.join(f'{n} ({t})' for n, t in sorted(mine.items()))}); refused", "warning")
+            self._send(NodeExited(name=msg.name, code=2))
+            return
+        try:
+            wiring = Wiring.from_json(msg.wiring)
+        except (ValueError, TypeError, KeyError) as exc:
+            self.say("refused", f"unreadable wiring for node {msg.name}: {exc}", "warning")
+            self._send(NodeExited(name=msg.name, code=2))
+            return
         wiring.run_dir = str(self.run_dir)
         path = self.run_dir / f"{msg.name.replace('/', '.')}.wiring.json"
         path.write_text(wiring.to_json())
