@@ -27,7 +27,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -462,9 +461,8 @@ class HostLauncher:
         path = self.run_dir / f"{msg.name.replace('/', '.')}.wiring.json"
         path.write_text(wiring.to_json())
         os.chmod(path, 0o600)
-        env = dict(os.environ, LIGHTSTAGE_LAUNCHER_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
-        cmd = [sys.executable, "-m", f"lightstage.nodes.{msg.type}", "--wiring", str(path)]
-        self.children[msg.name] = subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
+        from .supervisor import start_node_process  # (the supervisor imports this module)
+        self.children[msg.name] = start_node_process(msg.type, path)
         self._send(NodeStarted(name=msg.name, pid=self.children[msg.name].pid))
 
     def _reap(self) -> None:

@@ -54,6 +54,13 @@ def say(event: str, text: str, level: str = "info", **fields) -> None:
     LOG.log(level, f"launch.{event}", text, **fields)
 
 
+def start_node_process(type_name: str, wiring_path: Path) -> subprocess.Popen:
+    """A node process of this launcher: its own process group (signalled as one), dying with the launcher."""
+    env = dict(os.environ, LIGHTSTAGE_LAUNCHER_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, "-m", f"lightstage.nodes.{type_name}", "--wiring", str(wiring_path)]
+    return subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
+
+
 def how_it_ended(code: int) -> str:
     return f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
 
@@ -154,9 +161,7 @@ class Supervisor:
         if self.rendezvous is not None and host != self.graph.description.primary:
             np_.proc = self.rendezvous.spawn(host, np_.name, np_.gn.spec.type, np_.gn.wiring.to_json())
         else:
-            env = dict(os.environ, LIGHTSTAGE_LAUNCHER_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
-            cmd = [sys.executable, "-m", f"lightstage.nodes.{np_.gn.spec.type}", "--wiring", str(np_.wiring_path)]
-            np_.proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
+            np_.proc = start_node_process(np_.gn.spec.type, np_.wiring_path)
         np_.state = "running"
         np_.ready = False
         np_.health = (True, "")  # a new process says its own
