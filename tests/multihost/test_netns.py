@@ -182,6 +182,16 @@ def test_maps_across_hosts_equal_a_single_host_run_bit_for_bit(two_hosts, launch
     nodes = {n["name"]: n for n in client.request("nodes")}
     assert {n: nodes[n]["host"] for n in nodes} == {"lights": "stage", "cam0": "stage", "separator": "compute",
                                                     "roughness": "compute", "recorder": "compute"}
+    # the introspection sees every host: the other host's nodes' Stats reach the launcher, and a tool on the
+    # first host watches a topic the other host publishes (CURVE, with the key pair the query socket hands out)
+    wait_until(lambda: all(n["stats"] for n in client.request("nodes")), timeout_s=15)
+    out = in_ns("stage", f"""
+        from lightstage.tools.client import GraphClient
+        reader = GraphClient("mh{TAG}").subscribe("separator/stats")
+        got = reader.read(10.0)
+        print(got[1].source if got else "nothing")
+    """, two_hosts["stage"].env)
+    assert out.strip() == "separator"
     res = capture(client, session="across", maps=True, timeout_s=120)
     assert res["status"] == "complete" and res["maps"]["cam0"]["complete"], res
     assert res["recorded"]["recorder"]["messages"] > 0, res
