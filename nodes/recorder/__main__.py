@@ -11,7 +11,7 @@ from pathlib import Path
 from lightstage.messages.names import UnsafeName, inside, path_component
 from lightstage.messages.wire import DecodeError, decode
 from lightstage.nodes.runtime import CommandError, NodeLogic, main
-from .writer import RecordingWriter
+from .writer import RecordingWriter, unused_stem
 from .spec import SPEC
 
 
@@ -86,7 +86,11 @@ class RecorderNode(NodeLogic):
         try:
             out = Path(p["output_dir"])
             out.mkdir(parents=True, exist_ok=True)
-            stem = inside(out, path_component(p["name"] or time.strftime("capture-%Y%m%d-%H%M%S"), "recording name"))
+            named = inside(out, path_component(p["name"] or time.strftime("capture-%Y%m%d-%H%M%S"), "recording name"))
+            stem = unused_stem(named)
+            if stem != named:
+                self.ctx.log.warning("recorder.name_taken", f"{named.name}.mcap exists (an earlier recording, kept): "
+                                     f"recording to {stem.name}.mcap", file=str(stem) + ".mcap")
             self.writer = RecordingWriter(
                 stem, compression=p["compression"], chunk_size=int(p["chunk_mb"] * (1 << 20)),
                 compress_large=p["compress_large"],

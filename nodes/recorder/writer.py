@@ -417,6 +417,17 @@ class StreamingWriter:
             self.file.close()
 
 
+def unused_stem(stem: Path) -> Path:
+    """``stem``, or ``stem.1``, ``stem.2`` ... whichever names no file yet: a recorder started again (a respawn,
+    a host that joined again) with the same name must not truncate what the earlier one recorded."""
+    stem = Path(stem)
+    candidate, k = stem, 0
+    while candidate.with_name(candidate.name + ".mcap").exists():  # a split set's first file always is there
+        k += 1
+        candidate = stem.with_name(f"{stem.name}.{k}")
+    return candidate
+
+
 class RecordingWriter:
     """One recording, possibly split across files ``<stem>.mcap``, ``<stem>-001.mcap``, ...
 

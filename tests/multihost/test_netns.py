@@ -103,12 +103,12 @@ def in_ns(host: str, code: str, env: dict, timeout: float = 60) -> str:
 class HostRun:
     """One host's `lightstage launch`, in its namespace, with its own keys and run directory."""
 
-    def __init__(self, host: str, launch_file: Path, base: Path, args: list[str]):
+    def __init__(self, host: str, launch_file: Path, base: Path, args: list[str], log: str = ""):
         self.host = host
         self.env = dict(os.environ, LIGHTSTAGE_KEYS=str(base / f"keys-{host}"),
                         LIGHTSTAGE_RUN_DIR=str(base / f"run-{host}"))
         (base / f"run-{host}").mkdir(exist_ok=True)
-        self.log_path = base / f"{host}.log"
+        self.log_path = base / (log or f"{host}.log")
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(["ip", "netns", "exec", NS[host], sys.executable, "-m", "lightstage.tools.cli",
                                       "launch", str(launch_file), *args], cwd=ROOT, env=self.env, stdout=self._log,
@@ -153,6 +153,7 @@ def two_hosts(netns, tmp_path_factory):
     stage = HostRun("stage", graph, base, ["--id", f"mh{TAG}"])
     time.sleep(0.5)
     compute = HostRun("compute", graph, base, ["--host", "compute"])
+    hosts = {"compute": compute}
     old = os.environ.get("LIGHTSTAGE_RUN_DIR")
     os.environ["LIGHTSTAGE_RUN_DIR"] = stage.env["LIGHTSTAGE_RUN_DIR"]  # the tools run on the first host
     try:
@@ -167,10 +168,11 @@ def two_hosts(netns, tmp_path_factory):
                 if time.monotonic() > deadline or stage.proc.poll() is not None:
                     raise AssertionError(f"graph across hosts never ready:\n{stage.output}\n{compute.output}")
                 time.sleep(0.2)
-        yield {"client": client, "stage": stage, "compute": compute, "base": base}
+        hosts = {"client": client, "stage": stage, "compute": compute, "base": base, "graph": graph}
+        yield hosts
     finally:
         stage.stop()
-        compute.stop()
+        hosts["compute"].stop()
         if old is None:
             os.environ.pop("LIGHTSTAGE_RUN_DIR", None)
         else:
@@ -334,3 +336,29 @@ def wait_for_answer(client, node: str, args: dict, timeout_s: float) -> dict:
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.3)
+
+
+def test_a_host_whose_launcher_was_killed_joins_again_and_its_nodes_start_again(two_hosts):
+    client = two_hosts["client"]
+    before = {n["name"]: n for n in client.request("nodes")}
+    old = two_hosts["compute"]
+    os.kill(old.proc.pid, signal.SIGKILL)  # its nodes die with it (PR_SET_PDEATHSIG)
+    old.proc.wait(10)
+    two_hosts["compute"] = HostRun("compute", two_hosts["graph"], two_hosts["base"], ["--host", "compute"],
+                                   log="compute-again.log")
+
+    def restarted():
+        nodes = {n["name"]: n for n in client.request("nodes")}
+        return all(nodes[n]["ready"] and nodes[n]["restarts"] == before[n]["restarts"] + 1
+                   for n in ("separator", "roughness", "recorder"))
+    wait_until(restarted, timeout_s=60)
+    assert "joined again" in two_hosts["stage"].output
+    res = capture(client, session="again", maps=True, timeout_s=120)
+    assert res["status"] == "complete" and res["maps"]["cam0"]["complete"], res
+    # the recorder started again next to the recording of its first process, which is kept
+    rec = two_hosts["base"] / "rec"
+    assert sorted(p.name for p in rec.glob("*.mcap")) == ["session.1.mcap", "session.mcap"]
+    assert res["recorded"]["recorder"]["file"].endswith("session.1.mcap")
+    first = {decode([m.topic.encode(), *m.payload()])[0].session
+             for m in open_recording(rec / "session.mcap").messages(["lights/session"])}
+    assert "across" in first  # the sessions before the restart are still there

@@ -206,3 +206,15 @@ def test_frame_chunks_of_4_mib_and_more_carry_their_crc(tmp_path, compression):
     for c in big:
         data = c.data if c.compression == "" else __import__("lz4.frame").frame.decompress(c.data)
         assert c.uncompressed_crc != 0 and c.uncompressed_crc == zlib.crc32(data)
+
+
+def test_a_recorder_started_again_with_the_same_name_keeps_the_earlier_recording(tmp_path):
+    from lightstage.nodes.recorder.writer import unused_stem
+    stem = tmp_path / "session"
+    assert unused_stem(stem) == stem
+    (tmp_path / "session.mcap").write_bytes(b"earlier")
+    (tmp_path / "session-001.mcap").write_bytes(b"its second file")
+    assert unused_stem(stem) == tmp_path / "session.1"
+    (tmp_path / "session.1.mcap").write_bytes(b"")
+    assert unused_stem(stem) == tmp_path / "session.2"
+    assert unused_stem(tmp_path / "sess") == tmp_path / "sess"  # another name's files are not its own

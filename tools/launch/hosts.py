@@ -126,6 +126,8 @@ class Rendezvous:
         self._last_beat = 0.0
         self._probe_ids = itertools.count(1 << 20)  # after the join's
         self.clocks_measured: list[str] = []  # hosts measured again since the supervisor last looked
+        self.rejoined: list[str] = []  # hosts whose launcher joined again (started anew) since it last looked
+        self._setup: tuple[str, str] | None = None
         primary = desc.hosts[desc.primary]
         self.sock = zctx.socket(zmq.ROUTER)
         self.sock.setsockopt(zmq.LINGER, 500)
@@ -237,8 +239,10 @@ class Rendezvous:
         elif msg.digest != self.digest:
             refuse = (f"host {msg.host} read a different launch description (digest {msg.digest}, here "
                       f"{self.digest}): run the same file with the same overrides on every host")
-        elif not joining or msg.host in self.peers:
-            refuse = f"host {msg.host} joined already (a graph's hosts are fixed once it runs)"
+        elif joining and msg.host in self.peers:
+            refuse = f"host {msg.host} joined already"
+        elif not joining and msg.host in self.peers and self.peers[msg.host].pid == msg.pid:
+            refuse = f"host {msg.host} joined already"
         elif set(msg.binds) != {d.fqname for d in self.desc.nodes if self.desc.host_of(d) == msg.host}:
             refuse = f"host {msg.host} offered endpoints for {sorted(msg.binds)}, not for its nodes"
         if refuse:
@@ -247,7 +251,20 @@ class Rendezvous:
                                                              pub_id=self._pub_id, seq=next(self._seq),
                                                              topic=HOSTS_TOPIC)])
             return
-        self.peers[msg.host] = HostPeer(msg.host, ident, dict(msg.binds), msg.pid)
+        old = self.peers.get(msg.host)
+        self.peers[msg.host] = peer = HostPeer(msg.host, ident, dict(msg.binds), msg.pid)
+        if old is not None:  # its launcher was started again: the old one's nodes are gone with it
+            if old.identity != ident:  # if the old one still runs, it stops (and its nodes with it)
+                self.sock.send_multipart([old.identity, *encode_control(
+                    HostBye(reason=f"replaced by the launcher of host {msg.host} that joined now (pid {msg.pid})"),
+                    source="launcher", pub_id=self._pub_id, seq=next(self._seq), topic=HOSTS_TOPIC)], zmq.NOBLOCK)
+            for p in self.procs.values():
+                if p.host == msg.host and p.returncode is None:
+                    p.returncode = 255
+            peer.offset_ns, peer.uncertainty_ns = old.offset_ns, old.uncertainty_ns  # until measured again
+            if self._setup is not None:
+                self.send(msg.host, HostSetup(graph_id=self._setup[0], launch_json=self._setup[1]))
+            self.rejoined.append(msg.host)
 
     def _lose(self, peer: HostPeer, why: str) -> None:
         if peer.lost:
@@ -301,6 +318,7 @@ class Rendezvous:
                 for p in self.peers.values()}
 
     def setup(self, graph_id: str, launch_json: str) -> None:
+        self._setup = (graph_id, launch_json)  # a host that joins again gets it too
         for h in self.peers:
             self.send(h, HostSetup(graph_id=graph_id, launch_json=launch_json))
 

@@ -243,6 +243,8 @@ class Supervisor:
                 if self.rendezvous is not None:
                     for why in self.rendezvous.pump():
                         say("host_lost", f"{why}: its nodes count as exited", "error")
+                    while self.rendezvous.rejoined:
+                        self._host_rejoined(self.rendezvous.rejoined.pop(0))
                     if self.rendezvous.clocks_measured:
                         self._clocks_measured()
                 if self.control in events:
@@ -401,8 +403,12 @@ class Supervisor:
         """Restart a node that could not bind its endpoint on a new one, and rewire whoever subscribes to it."""
         np_.rebind = False
         np_.rebinds += 1
+        self._rewire(np_, new_endpoints(self.graph, np_.name, attempt=np_.rebinds))
+        self._spawn(np_)
+
+    def _rewire(self, np_: NodeProcess, new: dict) -> None:
+        """``np_`` binds ``new`` from its next start: tell whoever subscribes to it (and the introspection)."""
         old = dict(np_.gn.wiring.bind)
-        new = new_endpoints(self.graph, np_.name, attempt=np_.rebinds)
         np_.gn.wiring.bind = new
         for other in self.procs.values():
             touched = False
@@ -415,7 +421,23 @@ class Supervisor:
                 self._send_control(other, Reconnect(publisher=np_.name, old=old, endpoints=new))
         self.introspection.reconnect(np_.name, old, new)
         say("moved", f"node {np_.name}: new endpoints {new['reliable']}, {new['lossy']}")
-        self._spawn(np_)
+
+    def _host_rejoined(self, host: str) -> None:
+        """A host's launcher started again and joined: its nodes (gone with the old one) start there again, on
+        the endpoints it chose, whatever their respawn policy (nothing of theirs failed)."""
+        peer = self.rendezvous.peers[host]
+        for name, binds in peer.binds.items():
+            np_ = self.procs[name]
+            if np_.state == "running":
+                np_.exit_codes.append(np_.proc.returncode if np_.proc.returncode is not None else 255)
+            np_.ready, np_.identity = False, None
+            self._fail_commands_of(name, f"host {host}'s launcher was restarted")
+            self._rewire(np_, dict(binds))
+            np_.restart_pending = f"its host {host}'s launcher was restarted"
+            np_.restarts += 1
+            self._spawn(np_)
+        say("rejoined", f"host {host} joined again: its nodes {', '.join(sorted(peer.binds))} start again there",
+            "warning", host=host)
 
     def _send_control(self, np_: NodeProcess, msg) -> bool:
         if np_.identity is None:
