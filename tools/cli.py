@@ -16,7 +16,8 @@ import argparse
 import importlib
 import sys
 
-VERBS = ["launch", "node", "topic", "keys", "capture", "bag", "console", "process", "batch", "render", "report", "calibrate", "demo"]
+VERBS = ["launch", "node", "topic", "keys", "capture", "bag", "console", "process", "batch", "render", "report",
+         "calibrate", "demo"]
 
 
 def _version() -> str:

@@ -40,7 +40,8 @@ from typing import Any, Callable
 import zmq
 
 from lightstage.messages.control import (TO_NODE, Admit, BindFailed, ClockOffsets, CommandReply, GraphReady, NodeBye,
-                                        NodeCommand, NodeHealth, NodeHello, NodeReady, NodeShutdown, PeerRestarted, Reconnect,
+                                        NodeCommand, NodeHealth, NodeHello, NodeReady, NodeShutdown, PeerRestarted,
+                                        Reconnect,
                                         decode_control, encode_control, plain)
 from lightstage.messages.types import Log, Stats
 from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
@@ -273,7 +274,8 @@ class NodeRunner(Context):
     def host_clocks(self) -> dict:
         if not self.wiring.hosts:
             return {}
-        return {"host": self.wiring.hosts.get(self.name, ""), "offsets": {h: list(v) for h, v in self.wiring.clocks.items()}}
+        offsets = {h: list(v) for h, v in self.wiring.clocks.items()}
+        return {"host": self.wiring.hosts.get(self.name, ""), "offsets": offsets}
 
     def subscribed_topics(self, port: str) -> list[str]:
         for s in self.wiring.subscriptions:

@@ -139,7 +139,8 @@ def make_keys(base: Path) -> None:
     for host, other in (("stage", "compute"), ("compute", "stage")):
         env = dict(os.environ, LIGHTSTAGE_KEYS=str(base / f"keys-{host}"))
         r = subprocess.run([sys.executable, "-m", "lightstage.tools.cli", "keys", "allow", other,
-                            str(base / f"keys-{other}" / "host.key")], env=env, cwd=ROOT, capture_output=True, text=True)
+                            str(base / f"keys-{other}" / "host.key")], env=env, cwd=ROOT, capture_output=True,
+                           text=True)
         assert r.returncode == 0, r.stderr
 
 
@@ -235,7 +236,8 @@ def test_peers_without_a_known_key_are_refused_and_counted(two_hosts):
         import time, zmq
         ctx = zmq.Context()
         got = {{}}
-        for label, endpoint in (("reliable", {cam['endpoints']['reliable']!r}), ("lossy", {cam['endpoints']['lossy']!r})):
+        endpoints = (("reliable", {cam['endpoints']['reliable']!r}), ("lossy", {cam['endpoints']['lossy']!r}))
+        for label, endpoint in endpoints:
             for kind in ("plain", "unknown key"):
                 s = ctx.socket(zmq.SUB)
                 if kind == "unknown key":

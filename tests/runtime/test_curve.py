@@ -237,8 +237,8 @@ def test_the_primary_measures_a_joined_hosts_clock_and_measures_it_again(tmp_pat
         s = c.socket(zmq.DEALER)
         curve_client(s, host_keys, primary_keys.public)
         s.connect(f"tcp://127.0.0.1:{port}")
-        s.send_multipart(encode_control(HostJoin(host="b", digest=description_digest(desc),
-                                                 binds={"sink": {"reliable": "tcp://127.0.0.1:1", "lossy": "tcp://127.0.0.1:2"}},
+        binds = {"sink": {"reliable": "tcp://127.0.0.1:1", "lossy": "tcp://127.0.0.1:2"}}
+        s.send_multipart(encode_control(HostJoin(host="b", digest=description_digest(desc), binds=binds,
                                                  pid=os.getpid()), source="b", pub_id=1, seq=0, topic=HOSTS_TOPIC))
         seq = 1
         while not stop.is_set():
