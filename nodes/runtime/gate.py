@@ -27,6 +27,7 @@ as is a server that does not prove the key its client expects.
 
 from __future__ import annotations
 
+import itertools
 import queue
 import secrets
 import threading
@@ -100,7 +101,8 @@ class Gate:
         self.last_refused = ""
         self.handshake_failures: dict[str, int] = {}
         self._monitors: dict[zmq.Socket, str] = {}
-        self._new_monitors: queue.SimpleQueue = queue.SimpleQueue()
+        self._new_monitors: queue.SimpleQueue = queue.SimpleQueue()  # handed to the gate's thread
+        self._monitor_ids = itertools.count()
         self._zctx = zctx
         self._lock = threading.Lock()
         self._sock = zctx.socket(zmq.REP)
@@ -116,7 +118,7 @@ class Gate:
 
     def watch(self, sock: zmq.Socket, label: str) -> None:
         """Count the failed handshakes of ``sock`` (call before it binds or connects)."""
-        endpoint = f"inproc://gate-monitor-{id(self):x}-{len(self._monitors) + self._new_monitors.qsize()}"
+        endpoint = f"inproc://gate-monitor-{id(self):x}-{next(self._monitor_ids)}"
         sock.monitor(endpoint, HANDSHAKE_FAILED)
         pair = self._zctx.socket(zmq.PAIR)
         pair.setsockopt(zmq.LINGER, 0)

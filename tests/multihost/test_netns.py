@@ -231,21 +231,30 @@ def test_maps_across_hosts_equal_a_single_host_run_bit_for_bit(two_hosts, launch
 def test_peers_without_a_known_key_are_refused_and_counted(two_hosts):
     client = two_hosts["client"]
     cam = next(n for n in client.request("nodes") if n["name"] == "cam0")
-    # from the other host's network: a plain subscriber (no key) and a CURVE one with a key nobody allowed
+    info = client.request("topic_info", topic="cam0/stats")
+    server = next(p["key"] for p in info["publishers"] if p["node"] == "cam0")  # public: anyone may know it
+    tools = info["client_keys"]
+    # from the other host's network: no key; a key nobody allowed (knowing cam0's public key); and, so that
+    # the zeros mean something, the watcher key pair the first host's tools get, on the lossy socket
     out = in_ns("compute", f"""
-        import time, zmq
+        import json, time, zmq
         ctx = zmq.Context()
         got = {{}}
         endpoints = (("reliable", {cam['endpoints']['reliable']!r}), ("lossy", {cam['endpoints']['lossy']!r}))
         for label, endpoint in endpoints:
-            for kind in ("plain", "unknown key"):
+            for kind in ("no key", "unknown key", "watcher"):
+                if kind == "watcher" and label == "reliable":
+                    continue
                 s = ctx.socket(zmq.SUB)
                 if kind == "unknown key":
                     s.curve_publickey, s.curve_secretkey = zmq.curve_keypair()
-                    s.curve_serverkey = zmq.curve_keypair()[0]  # not cam0's either
+                    s.curve_serverkey = {server!r}.encode()
+                elif kind == "watcher":
+                    s.curve_publickey, s.curve_secretkey = {tools['public']!r}.encode(), {tools['secret']!r}.encode()
+                    s.curve_serverkey = {server!r}.encode()
                 s.subscribe(b"")
                 s.connect(endpoint)
-                got[(label, kind)] = s
+                got[label + ", " + kind] = s
         deadline, counts = time.monotonic() + 4.0, {{k: 0 for k in got}}
         while time.monotonic() < deadline:
             for k, s in got.items():
@@ -253,18 +262,23 @@ def test_peers_without_a_known_key_are_refused_and_counted(two_hosts):
                     s.recv_multipart()
                     counts[k] += 1
             time.sleep(0.05)
-        print(sum(counts.values()))
+        print(json.dumps(counts))
     """, two_hosts["stage"].env)
-    assert int(out.strip()) == 0  # cam0 publishes its stats every second on both sockets: none got through
+    counts = json.loads(out)
+    assert counts.pop("lossy, watcher") > 0, counts  # cam0 publishes its Stats every second
+    assert counts == {k: 0 for k in counts} and len(counts) == 4, counts
 
     def gate():
         n = next(n for n in client.request("nodes") if n["name"] == "cam0")
         return ((n.get("stats") or {}).get("extra") or {}).get("reliable_gate", {})
     deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and sum(gate().get("handshake_failures", {}).values()) < 4:
+    while time.monotonic() < deadline and (gate().get("refused", 0) < 2 or
+                                           sum(gate().get("handshake_failures", {}).values()) < 4):
         time.sleep(0.2)
-    failures = gate().get("handshake_failures", {})
-    assert failures.get("reliable", 0) >= 1 and failures.get("lossy", 0) >= 1, gate()
+    counters = gate()
+    assert counters["refused"] >= 2 and "unknown key" in counters["last_refused"], counters  # ZAP said no
+    failures = counters.get("handshake_failures", {})
+    assert failures.get("reliable", 0) >= 2 and failures.get("lossy", 0) >= 2, counters  # both kinds, both sockets
 
 
 def test_a_broken_link_loses_that_session_cleanly_and_the_next_one_works(two_hosts):

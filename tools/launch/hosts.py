@@ -124,10 +124,11 @@ class Rendezvous:
         self._pub_id = new_pub_id()
         self._seq = itertools.count()
         self._last_beat = 0.0
-        self._probe_ids = itertools.count(1 << 20)  # after the join's
+        self._probe_ids = itertools.count()
         self.clocks_measured: list[str] = []  # hosts measured again since the supervisor last looked
         self.rejoined: list[str] = []  # hosts whose launcher joined again (started anew) since it last looked
         self._setup: tuple[str, str] | None = None
+        self._lost_now: list[str] = []
         primary = desc.hosts[desc.primary]
         self.sock = zctx.socket(zmq.ROUTER)
         self.sock.setsockopt(zmq.LINGER, 500)
@@ -172,42 +173,38 @@ class Rendezvous:
                 self._receive(joining=True)
         for peer in self.peers.values():
             self._measure_clock(peer)
-            peer.next_burst = time.monotonic() + CLOCK_PERIOD_S
             say("joined", f"host {peer.name} joined: clock offset {peer.offset_ns / 1e6:+.3f} ms "
                 f"+- {peer.uncertainty_ns / 1e6:.3f} ms", host=peer.name, offset_ns=peer.offset_ns,
                 uncertainty_ns=peer.uncertainty_ns)
 
-    def _measure_clock(self, peer: HostPeer) -> None:
-        samples = []
-        for i in range(CLOCK_PROBES):
-            sent = time.time_ns()
-            self.send(peer.name, ClockProbe(id=i, sent_ns=sent))
-            deadline = time.monotonic() + 2.0
-            while time.monotonic() < deadline:
-                if not self.sock.poll(50):
-                    continue
-                echo = self._receive(want_echo=i)
-                if echo is not None:
-                    samples.append((echo.sent_ns, echo.host_ns, time.time_ns()))
-                    break
-        if not samples:
-            raise HostsError(f"host {peer.name} joined but answered no clock probe")
-        peer.offset_ns, peer.uncertainty_ns = clock_estimate(samples)
+    def _measure_clock(self, peer: HostPeer, timeout_s: float = 30.0) -> None:
+        """The first measurement, before the graph starts: the periodic one (:meth:`_probe_again`), waited for."""
+        peer.next_burst = 0.0
+        deadline = time.monotonic() + timeout_s
+        while peer.name not in self.clocks_measured:
+            if time.monotonic() > deadline:
+                raise HostsError(f"host {peer.name} joined but did not answer {CLOCK_PROBES} clock probes "
+                                 f"within {timeout_s:g} s")
+            self.sock.poll(50)
+            self.pump()
+        self.clocks_measured.remove(peer.name)  # in every node's wiring from the start
 
-    def _receive(self, joining: bool = False, want_echo: int | None = None):
-        """Handle what is queued; returns the ClockEcho ``want_echo`` if it came."""
-        echo = None
+    def _refuse(self, why: str) -> None:
+        self.refused = [*self.refused[-19:], why]  # the last ones, for the error that says who did not join
+
+    def _receive(self, joining: bool = False) -> None:
+        """Handle what is queued."""
         while True:
             try:
                 parts = self.sock.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
-                return echo
+                return
             ident = bytes(parts[0].buffer)
             who = parts[1].get("User-Id") if len(parts) > 1 else ""
             try:
                 msg, _ = decode_control(parts[1:], TO_PRIMARY, topic=HOSTS_TOPIC)
             except DecodeError as exc:
-                self.refused.append(f"unreadable message from {who or 'an unknown host'}: {exc}")
+                self._refuse(f"unreadable message from {who or 'an unknown host'}: {exc}")
                 continue
             if isinstance(msg, HostJoin):
                 self._join(ident, who, msg, joining)
@@ -218,9 +215,7 @@ class Rendezvous:
             peer.last_heard = time.monotonic()
             if peer.outages and peer.outages[-1][1] is None:
                 peer.outages[-1][1] = time.time()  # the link is back
-            if isinstance(msg, ClockEcho) and msg.id == want_echo:
-                echo = msg
-            elif isinstance(msg, ClockEcho) and peer.probe is not None and msg.id == peer.probe[0]:
+            if isinstance(msg, ClockEcho) and peer.probe is not None and msg.id == peer.probe[0]:
                 peer.samples.append((peer.probe[1], msg.host_ns, time.time_ns()))
                 peer.probe = None
             elif isinstance(msg, NodeStarted) and msg.name in self.procs:
@@ -246,7 +241,7 @@ class Rendezvous:
         elif set(msg.binds) != {d.fqname for d in self.desc.nodes if self.desc.host_of(d) == msg.host}:
             refuse = f"host {msg.host} offered endpoints for {sorted(msg.binds)}, not for its nodes"
         if refuse:
-            self.refused.append(refuse)
+            self._refuse(refuse)
             self.sock.send_multipart([ident, *encode_control(HostBye(reason=f"refused: {refuse}"), source="launcher",
                                                              pub_id=self._pub_id, seq=next(self._seq),
                                                              topic=HOSTS_TOPIC)])
@@ -270,29 +265,29 @@ class Rendezvous:
         if peer.lost:
             return
         peer.lost = True
-        self.lost_reason = why
+        self._lost_now.append(why)
         for p in self.procs.values():
             if p.host == peer.name and p.returncode is None:
                 p.returncode = 255
 
     def pump(self) -> list[str]:
-        """Read the channel, beat the heart; returns the hosts lost just now (with why)."""
+        """Read the channel, beat the heart, measure clocks; returns why hosts were lost since the last call
+        (unheard for their ``link_timeout_s``, or they said they leave)."""
         self._receive()
         now = time.monotonic()
         if now - self._last_beat >= HEARTBEAT_S:
             self._last_beat = now
             for h in self.peers:
                 self.send(h, HostAlive())
-        lost = []
         for peer in self.peers.values():
             timeout = self.desc.hosts[peer.name].link_timeout_s
             if not peer.lost and now - peer.last_heard > timeout:
                 self._lose(peer, f"host {peer.name} unheard for {timeout:g} s")
-                lost.append(self.lost_reason)
             silent = now - peer.last_heard
             if silent > OUTAGE_S and not (peer.outages and peer.outages[-1][1] is None):
                 peer.outages.append([time.time() - silent, None])
             self._probe_again(peer, now)
+        lost, self._lost_now = self._lost_now, []
         return lost
 
     def _probe_again(self, peer: HostPeer, now: float) -> None:
