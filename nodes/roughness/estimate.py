@@ -35,7 +35,7 @@ import numpy as np
 
 from lightstage.messages.geometry import view_vectors
 from lightstage.messages.patterns import PatternProgram
-from . import moments as mo
+from . import fused, moments as mo
 from .lut import RoughnessLUT
 
 #: Bits of the ``flags`` map.
@@ -120,14 +120,18 @@ ANISO_MOMENTS = ("q-1", "q-2")
 
 def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, *, tile_px: int = 65536,
                   workers: int | None = None, min_confidence: float = 0.5,
-                  progress: Callable[[str, int, int], None] | None = None) -> MapsResult:
+                  progress: Callable[[str, int, int], None] | None = None, kernel: str = "fused") -> MapsResult:
     """Maps of one camera (see module docstring). Pure function of its inputs.
 
     Tiles of ``tile_px`` pixels are processed by ``workers`` threads (default:
     the CPU count, at most 4); numpy releases the GIL inside each operation and
     tiles write disjoint rows, so the result does not depend on ``workers``.
     ``progress("estimate", tiles_done, tiles)`` is called as tiles finish.
+    ``kernel``: ``"fused"`` (one compiled pass per tile, ``fused.py``) or ``"numpy"`` (the reference the
+    tests hold the fused kernel to; ~5x slower, a tile's temporaries in memory).
     """
+    if kernel not in ("fused", "numpy"):
+        raise ValueError(f"kernel must be 'fused' or 'numpy', got {kernel!r}")
     available = [p for p in program.patterns if p in capture.specular and p in capture.diffuse]
     missing = [p for p in program.patterns if p not in available]
     if "full" not in available:
@@ -158,9 +162,18 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
     maps = {n: np.zeros(shapes.get(n, (h, w)), np.uint8 if n in ("valid", "flags") else np.float32)
             for n in out_names}
     tile_rows = max(1, tile_px // w)  # tiles of ~64 k pixels keep the temporaries in cache
+    if kernel == "fused":
+        inputs = (fused.uniform([capture.specular[p] for p in available]),
+                  fused.uniform([capture.diffuse[p] for p in available]))
 
     def run(r0: int) -> None:
         rows = slice(r0, min(h, r0 + tile_rows))
+        if kernel == "fused":
+            view = view_vectors(capture.K, capture.pose, h, w, rows=rows, distortion=capture.distortion,
+                                dtype=np.float32) if do_normals else None
+            fused.estimate_rows(capture, rows, view, decode, names, lut, maps, do_normals=do_normals,
+                                do_rough=do_rough, do_aniso=do_aniso, min_confidence=min_confidence, inputs=inputs)
+            return
         # Only a tile of rows is gathered at a time: the inputs are never copied whole.
         spec = np.stack([capture.specular[p][rows] for p in available])
         diff = np.stack([capture.diffuse[p][rows] for p in available])

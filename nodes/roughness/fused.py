@@ -1,0 +1,133 @@
+"""The estimator's per-pixel work as one compiled pass over a tile (numba).
+
+:func:`estimate.estimate_maps` runs either this kernel (``kernel="fused"``,
+the default) or the reference numpy path (``kernel="numpy"``,
+``estimate._estimate_tile``), tile by tile. Both compute the same quantities
+in the same order; this one reads each input pixel once and writes each
+output pixel once, with no temporaries the size of a tile, which is what the
+numpy path's ~60 array operations per tile cannot avoid. Tests compare the
+two on every map (tests/roughness/test_fused.py).
+
+Arithmetic is float64 inside the kernel (float32 in the numpy path), so the
+two agree within float32 rounding: a pixel sitting on a flag's threshold may
+fall on either side of it.
+
+Array contract of :func:`estimate_rows`: every input photograph is an
+(h, w, c) float32 view (a mono (h, w) image as (h, w, 1)), all specular
+photographs of one numba type, all diffuse ones of one (see
+:func:`uniform`); the outputs are the full (h, w[, 3]) maps, written at
+``rows`` only.
+"""
+
+from __future__ import annotations
+
+
+import numpy as np
+
+from .lut import OCTA_GRID, SHAPE_ITERATIONS, RoughnessLUT
+
+#: Moments the kernel reads, in this order (index -1 in ``moment_index`` when the session lacks one).
+MOMENTS = ("1", "x", "y", "z", "q0", "q1", "q2", "q-1", "q-2")
+#: 2-D outputs, in the order of the kernel's ``out2`` tuple.
+OUT2 = ("specular_albedo", "specular_albedo_coeff", "view_angle", "sigma", "beckmann_m", "ggx_alpha",
+        "m_uncertainty", "lobe_tail", "lobe_tail_uncertainty", "confidence", "sigma1", "sigma2", "beckmann_m1",
+        "beckmann_m2")
+#: (h, w, 3) outputs, in the order of ``out3``.
+OUT3 = ("specular_normal", "diffuse_normal", "tangent")
+
+
+def _grid(g: np.ndarray) -> np.ndarray:
+    """(first value, 1 / step, count) of a regular grid: what ``lut._locate`` reads of it."""
+    return np.array([float(g[0]), float(1.0 / (g[1] - g[0])), len(g)], np.float64)
+
+
+def packed_tables(lut: RoughnessLUT) -> tuple:
+    """The tables in the kernel's layout (cached on the table object).
+
+    cells [T, S, 2F + 6]: albedo_f (F), albedo_ggx_f (F), tail_beckmann, tail_ggx, tail_scatter, m, alpha,
+    m_spread; members [T, S, F, 4]: shift_f, shift_f_spread, shift_ggx_f, shift_ggx_f_spread; shape [T, S, 2]:
+    shape_d, shape_c; diffuse [129, 129, 4]: bias (3), irradiance; aniso [Ta, G, G, 2]: m1, m2.
+    All float32, as the numpy path's stacked tables are.
+    """
+    cache = lut.__dict__.setdefault("_stack_cache", {})
+    if "fused" in cache:
+        return cache["fused"]
+    f32 = np.float32
+    F = len(lut.fresnel_f0)
+    cols = [lut.albedo_f[k] for k in range(F)] + [lut.albedo_ggx_f[k] for k in range(F)] + \
+        [lut.tail_beckmann, lut.tail_ggx, lut.tail_scatter, lut.m, lut.alpha, lut.m_spread]
+    cells = np.ascontiguousarray(np.stack(cols, -1), f32)
+    members = np.ascontiguousarray(np.stack([np.moveaxis(getattr(lut, n), 0, -1) for n in
+                                             ("shift_f", "shift_f_spread", "shift_ggx_f", "shift_ggx_f_spread")], -1),
+                                   f32)
+    shape = np.ascontiguousarray(np.stack([lut.shape_d, lut.shape_c], -1), f32)
+    diffuse = np.ascontiguousarray(np.concatenate([lut.diffuse_bias, lut.diffuse_irradiance[..., None]], -1), f32)
+    if lut.aniso_m1 is not None:
+        aniso = np.ascontiguousarray(np.stack([lut.aniso_m1, lut.aniso_m2], -1), f32)
+        aniso_grids = np.concatenate([_grid(lut.aniso_theta), _grid(lut.aniso_grid)])
+    else:
+        aniso, aniso_grids = np.full((2, 2, 2, 2), np.nan, f32), np.array([0.0, 1.0, 2, 0.0, 1.0, 2])
+    grids = np.concatenate([_grid(lut.theta), _grid(lut.sigma_grid), _grid(OCTA_GRID), aniso_grids])
+    packed = (cells, members, shape, diffuse, aniso, grids, np.asarray(lut.fresnel_f0, np.float64),
+              np.asarray(lut.resolved_sigma, np.float64))
+    cache["fused"] = packed
+    return packed
+
+
+def uniform(arrays: list[np.ndarray]) -> tuple:
+    """The photographs as one homogeneous tuple of (h, w, c) float32 arrays, without copying where possible.
+
+    numba compiles a tuple's loop for one element type: all read-only (a read-only view of a writable array
+    is free) and of one layout (a strided array is copied, as is one of another dtype: the only copies made).
+    """
+    out = []
+    for a in arrays:
+        if a.dtype != np.float32:
+            a = a.astype(np.float32)  # as the numpy path converts each tile
+        if a.ndim == 2:
+            a = a[..., None]
+        if not a.flags.c_contiguous:
+            a = np.ascontiguousarray(a)
+        v = a.view()
+        v.flags.writeable = False
+        out.append(v)
+    return tuple(out)
+
+
+def estimate_rows(cap, rows: slice, view: np.ndarray | None, decode: np.ndarray, names, lut: RoughnessLUT,
+                  maps: dict, *, do_normals: bool, do_rough: bool, do_aniso: bool, min_confidence: float,
+                  inputs: tuple) -> None:
+    """Every map of ``rows`` (the fused counterpart of ``estimate._estimate_tile``; same arguments)."""
+    from .estimate import FLAGS, HARD_FLAGS, MODEL_SCALE, SOFT_FLAGS, TAIL_MARGIN, GRAZING_DEG
+    spec, diff = inputs
+    h, w = cap.shape
+    dummy2 = np.zeros((1, 1), np.float32)
+    dummy3 = np.zeros((1, 1, 3), np.float32)
+    out2 = tuple(maps.get(n, dummy2) for n in OUT2)
+    out3 = tuple(maps.get(n, dummy3) for n in OUT3)
+    albedo = maps["diffuse_albedo"]
+    albedo = albedo[..., None] if albedo.ndim == 2 else albedo
+    idx = np.array([names.index(m) if m in names else -1 for m in MOMENTS], np.int64)
+    i_full = int(np.flatnonzero(decode[0])[0])
+    sat = np.zeros((1, 1), np.uint8) if cap.saturated is None else cap.saturated.view(np.uint8) \
+        if cap.saturated.dtype == np.bool_ else cap.saturated.astype(np.uint8)
+    noise = cap.noise if cap.noise and cap.noise.get("dn_per_unit", 0) > 0 else None
+    if noise is None:
+        noise_k, noise_e, noise_floor = np.zeros((1, 1), np.float32), 0.0, 0.0
+    else:
+        noise_k = np.full((1, 1), noise["dn_per_unit"], np.float32) if cap.scale_map is None else \
+            np.asarray(cap.scale_map, np.float32)
+        noise_e = float(noise.get("e_per_dn", 0.0))
+        noise_floor = 2 * (noise.get("read_noise_dn", 0.0) ** 2 + noise.get("quantization_dn", 0.0) ** 2)
+    soft = np.array([[FLAGS[k], f] for k, f in SOFT_FLAGS.items()], np.float64)
+    params = np.array([min_confidence, lut.resid_limit, TAIL_MARGIN, MODEL_SCALE["m_rel"],
+                       MODEL_SCALE["normal_deg"], GRAZING_DEG, noise_e, noise_floor], np.float64)
+    modes = np.array([do_normals, do_rough, do_aniso, lut.method == "trace", cap.saturated is not None,
+                      noise is not None, noise is not None and cap.scale_map is not None,
+                      cap.linearity == "nonlinear", SHAPE_ITERATIONS, int(HARD_FLAGS)], np.int64)
+    view = np.zeros((1, 1, 3), np.float32) if view is None else np.ascontiguousarray(view, np.float32)
+    from .fused_kernel import kernel  # compiled once, then loaded from numba's cache
+
+    kernel(spec, diff, rows.start, rows.stop, w, view, np.ascontiguousarray(decode, np.float64), idx, i_full,
+              sat, noise_k, modes, params, soft, packed_tables(lut), out2, out3, albedo, maps["flags"],
+              maps["valid"])
