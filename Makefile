@@ -18,6 +18,8 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,pylon]'
+	@echo "compiling the estimator's kernel (once; numba caches it)"
+	$(BIN)/python -m lightstage.nodes.roughness.fused
 	@touch $(STAMP)
 
 install: $(STAMP)

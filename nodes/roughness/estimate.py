@@ -19,8 +19,9 @@
 8. flags and a confidence in [0, 1] (see FLAGS).
 
 Missing patterns: whatever can still be computed is (``omitted`` names the
-rest): no roughness without q0, q1, q2; no normals without x, y, z; nothing
-without ``full``.
+rest): no roughness without q0, q1, q2 (nor, with the five-pattern set's
+tables, without q-1 and q-2); no normals without x, y, z; nothing without
+``full``.
 """
 
 from __future__ import annotations
@@ -139,7 +140,9 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
     names, decode = program.decoder(available)
     have = set(names)
     do_normals = {"x", "y", "z"} <= have
-    do_rough = do_normals and set(ROUGHNESS_MOMENTS) <= have
+    # tables of the five-pattern set invert the sigma of all five second-order moments: without q-1 or q-2 there
+    # is no sigma on their scale (a three-pattern sigma would be read against the wrong tables)
+    do_rough = do_normals and set(ROUGHNESS_MOMENTS) <= have and (lut.method != "trace" or set(ANISO_MOMENTS) <= have)
     do_aniso = do_rough and set(ANISO_MOMENTS) <= have and lut.aniso_m1 is not None
     h, w = capture.shape
     channels = capture.diffuse["full"].shape[2] if capture.diffuse["full"].ndim == 3 else 1

@@ -4,9 +4,11 @@
 the default) or the reference numpy path (``kernel="numpy"``,
 ``estimate._estimate_tile``), tile by tile. Both compute the same quantities
 in the same order; this one reads each input pixel once and writes each
-output pixel once, with no temporaries the size of a tile, which is what the
-numpy path's ~60 array operations per tile cannot avoid. Tests compare the
-two on every map (tests/roughness/test_fused.py).
+output pixel once, with no temporaries the size of a tile (the numpy path
+makes ~60 per tile), and computes the specular stages only where there is
+specular signal: elsewhere every specular map is NaN by the numpy path's own
+arithmetic (E[f] = m_f / m_1 with no m_1), and the kernel writes that
+outcome. Tests compare the two on every map (tests/roughness/test_fused.py).
 
 Arithmetic is float64 inside the kernel (float32 in the numpy path), so the
 two agree within float32 rounding: a pixel sitting on a flag's threshold may
@@ -21,12 +23,11 @@ photographs of one numba type, all diffuse ones of one (see
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from .lut import OCTA_GRID, SHAPE_ITERATIONS, RoughnessLUT
 
-#: Moments the kernel reads, in this order (index -1 in ``moment_index`` when the session lacks one).
+#: Moments the kernel reads, in this order (index -1 when the session lacks one).
 MOMENTS = ("1", "x", "y", "z", "q0", "q1", "q2", "q-1", "q-2")
 #: 2-D outputs, in the order of the kernel's ``out2`` tuple.
 OUT2 = ("specular_albedo", "specular_albedo_coeff", "view_angle", "sigma", "beckmann_m", "ggx_alpha",
@@ -74,24 +75,41 @@ def packed_tables(lut: RoughnessLUT) -> tuple:
     return packed
 
 
-def uniform(arrays: list[np.ndarray]) -> tuple:
-    """The photographs as one homogeneous tuple of (h, w, c) float32 arrays, without copying where possible.
+def uniform(arrays: list[np.ndarray]):
+    """The photographs as one numba list of read-only (h, w, c) float32 arrays, without copying where possible.
 
-    numba compiles a tuple's loop for one element type: all read-only (a read-only view of a writable array
-    is free) and of one layout (a strided array is copied, as is one of another dtype: the only copies made).
+    One element type, whatever the session (so the kernel is compiled once, for any number of patterns): all
+    read-only (a read-only view of a writable array is free) and C-contiguous (a strided array is copied, as
+    is one of another dtype: the only copies made).
     """
-    out = []
+    from numba.typed import List
+
+    out = List()
     for a in arrays:
         if a.dtype != np.float32:
             a = a.astype(np.float32)  # as the numpy path converts each tile
         if a.ndim == 2:
             a = a[..., None]
-        if not a.flags.c_contiguous:
-            a = np.ascontiguousarray(a)
-        v = a.view()
+        v = np.ascontiguousarray(a).view()
         v.flags.writeable = False
         out.append(v)
-    return tuple(out)
+    return out
+
+
+def warm() -> None:
+    """Compile the kernel now, for the one signature every session uses; numba caches it on disk.
+
+    ``make install`` runs this, so no node compiles it (~15 s) in the middle of a session. Loops over no rows.
+    """
+    from .fused_kernel import kernel
+
+    f32 = np.float32
+    z2, z3, img = np.zeros((1, 1), f32), np.zeros((1, 1, 3), f32), uniform([np.zeros((1, 1), f32)])
+    tables = (np.zeros((2, 2, 18), f32), np.zeros((2, 2, 6, 4), f32), np.zeros((2, 2, 2), f32),
+              np.zeros((2, 2, 4), f32), np.zeros((2, 2, 2, 2), f32), np.zeros(15), np.zeros(6), np.zeros(2))
+    kernel(img, img, 0, 0, 0, z3, np.zeros((1, 1)), np.zeros(9, np.int64), 0, np.zeros((1, 1), np.uint8), z2,
+           np.zeros(10, np.int64), np.zeros(8), np.zeros((5, 2)), tables, (z2,) * len(OUT2), (z3,) * len(OUT3),
+           np.zeros((1, 1, 1), f32), np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.uint8))
 
 
 def estimate_rows(cap, rows: slice, view: np.ndarray | None, decode: np.ndarray, names, lut: RoughnessLUT,
@@ -109,14 +127,14 @@ def estimate_rows(cap, rows: slice, view: np.ndarray | None, decode: np.ndarray,
     albedo = albedo[..., None] if albedo.ndim == 2 else albedo
     idx = np.array([names.index(m) if m in names else -1 for m in MOMENTS], np.int64)
     i_full = int(np.flatnonzero(decode[0])[0])
-    sat = np.zeros((1, 1), np.uint8) if cap.saturated is None else cap.saturated.view(np.uint8) \
-        if cap.saturated.dtype == np.bool_ else cap.saturated.astype(np.uint8)
+    sat = np.zeros((1, 1), np.uint8) if cap.saturated is None else np.ascontiguousarray(
+        cap.saturated.view(np.uint8) if cap.saturated.dtype == np.bool_ else cap.saturated.astype(np.uint8))
     noise = cap.noise if cap.noise and cap.noise.get("dn_per_unit", 0) > 0 else None
     if noise is None:
         noise_k, noise_e, noise_floor = np.zeros((1, 1), np.float32), 0.0, 0.0
     else:
         noise_k = np.full((1, 1), noise["dn_per_unit"], np.float32) if cap.scale_map is None else \
-            np.asarray(cap.scale_map, np.float32)
+            np.ascontiguousarray(cap.scale_map, np.float32)
         noise_e = float(noise.get("e_per_dn", 0.0))
         noise_floor = 2 * (noise.get("read_noise_dn", 0.0) ** 2 + noise.get("quantization_dn", 0.0) ** 2)
     soft = np.array([[FLAGS[k], f] for k, f in SOFT_FLAGS.items()], np.float64)
@@ -128,6 +146,9 @@ def estimate_rows(cap, rows: slice, view: np.ndarray | None, decode: np.ndarray,
     view = np.zeros((1, 1, 3), np.float32) if view is None else np.ascontiguousarray(view, np.float32)
     from .fused_kernel import kernel  # compiled once, then loaded from numba's cache
 
-    kernel(spec, diff, rows.start, rows.stop, w, view, np.ascontiguousarray(decode, np.float64), idx, i_full,
-              sat, noise_k, modes, params, soft, packed_tables(lut), out2, out3, albedo, maps["flags"],
-              maps["valid"])
+    kernel(spec, diff, rows.start, rows.stop, w, view, np.ascontiguousarray(decode, np.float64), idx, i_full, sat,
+           noise_k, modes, params, soft, packed_tables(lut), out2, out3, albedo, maps["flags"], maps["valid"])
+
+
+if __name__ == "__main__":
+    warm()

@@ -11,29 +11,31 @@ import numba
 import numpy as np
 
 jit = numba.njit(nogil=True, cache=True, error_model="numpy", fastmath={"contract"})
+#: the helpers are inlined where numba compiles the kernel (LLVM would keep some as calls)
+helper = numba.njit(nogil=True, cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
 nan = math.nan
+#: Array indices computed in the kernel are unsigned: a signed index gets Python's negative-index wraparound
+#: (a compare and a select per access), which numba cannot prove away for a computed offset.
+u64 = np.uint64
 
 
-@jit
-def fmax0(x, lo):
-    """np.fmax(x, lo): NaN goes to the bound."""
-    return lo if not (x >= lo) else x
-
-@jit
+@helper
 def maximum(a, b):
     """np.maximum: NaN propagates."""
     if a != a or b != b:
         return nan
     return a if a >= b else b
 
-@jit
+
+@helper
 def clip(x, lo, hi):
     """np.clip: NaN propagates."""
     if x != x:
         return x
     return lo if x < lo else (hi if x > hi else x)
 
-@jit
+
+@helper
 def nan_to_num(x, big):
     """np.nan_to_num on float32 data: NaN -> 0, +-inf -> +-the float32 maximum."""
     if x != x:
@@ -44,7 +46,8 @@ def nan_to_num(x, big):
         return -big
     return x
 
-@jit
+
+@helper
 def locate(g0, inv, n, x, clamp):
     """lut._locate for one value: (cell, weight); the weight is NaN outside the grid unless clamped."""
     top = n - 1
@@ -57,7 +60,8 @@ def locate(g0, inv, n, x, clamp):
     i = min(int(f), top - 1)
     return i, ((f - i) if inside else nan)
 
-@jit
+
+@helper
 def bilinear(tab, ia, wa, ib, wb, k):
     """tab[a, b, k] interpolated as lut._interp2 does (along b, then a)."""
     c00, c01 = tab[ia, ib, k], tab[ia, ib + 1, k]
@@ -66,23 +70,27 @@ def bilinear(tab, ia, wa, ib, wb, k):
     hi = c10 + (c11 - c10) * wb
     return lo + (hi - lo) * wa
 
-@jit
+
+@helper
 def interp_into(flat, nb, K, ia, wa, ib, wb, k0, count, out, row):
     """Channels k0 .. k0 + count of a table flattened as [(a * nb + b) * K + k], bilinear in float32 (as
     lut._interp2 computes it): out[row, :count]. Contiguous channels, so the loop vectorises; ``row``
     rather than a view out[row], whose reference count would be updated per pixel."""
-    b00 = (ia * nb + ib) * K + k0
-    b01 = b00 + K
-    b10 = b00 + nb * K
-    b11 = b10 + K
+    K_ = u64(K)
+    b00 = (u64(ia) * u64(nb) + u64(ib)) * K_ + u64(k0)
+    b01 = b00 + K_
+    b10 = b00 + u64(nb) * K_
+    b11 = b10 + K_
     wa32, wb32 = np.float32(wa), np.float32(wb)
+    r = u64(row)
     for k in range(count):
-        lo = flat[b00 + k] + (flat[b01 + k] - flat[b00 + k]) * wb32
-        hi = flat[b10 + k] + (flat[b11 + k] - flat[b10 + k]) * wb32
-        out[row, k] = lo + (hi - lo) * wa32
+        j = u64(k)
+        lo = flat[b00 + j] + (flat[b01 + j] - flat[b00 + j]) * wb32
+        hi = flat[b10 + j] + (flat[b11 + j] - flat[b10 + j]) * wb32
+        out[r, j] = lo + (hi - lo) * wa32
 
 
-@jit
+@helper
 def fresnel_member(s_full, integrals, row, f0, F, h):
     """estimate._fresnel_member for one pixel, its lobe integrals ``integrals[row]`` (``h``: scratch of F).
 
@@ -105,7 +113,7 @@ def fresnel_member(s_full, integrals, row, f0, F, h):
     return F - 1.0 if k == F else c
 
 
-@jit
+@helper
 def tangent_covariance(rx, ry, rz, mxx, myy, mzz, mxy, mxz, myz):
     """moments.lobe_covariance for one pixel: (sigma1^2, sigma2^2, e1)."""
     if abs(rx) < 0.8:
@@ -128,9 +136,10 @@ def tangent_covariance(rx, ry, rz, mxx, myy, mzz, mxy, mxz, myz):
     sp, cp = math.sin(phi), math.cos(phi)
     return mean - rad, mean + rad, -sp * ax + cp * bx, -sp * ay + cp * by, -sp * az + cp * bz
 
-#: Pixels per stage: every stage runs over this many pixels before the next starts, so the processor overlaps
-#: independent pixels (one pixel's chain of lookups and divisions is too long for it to see past); the scratch
-#: of a chunk stays in the first-level caches.
+
+#: Pixels per stage: a row is processed in chunks, each stage over the chunk's pixels before the next stage, so
+#: the specular stages can run over the pixels with specular signal only (``sel``) and a chunk's state stays in
+#: the first-level cache.
 CHUNK = 256
 
 
@@ -167,6 +176,10 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
     mono = np.empty(width)
     rowF = np.empty((width, ca))
     d_moments = np.array([i1, ix, iy, iz]) if ix >= 0 else np.array([i1])
+    d_used = np.zeros(n_pat, np.bool_)
+    for j in range(n_pat):
+        for i in range(len(d_moments)):
+            d_used[j] |= decode[d_moments[i], j] != 0.0
     # a chunk's state, one value per pixel (see CHUNK)
     P = CHUNK
     flg = np.empty(P, np.int64)
@@ -182,7 +195,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
     itg = np.empty((P, F))
     tail_, tailu_, shw, shu, mem = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     off_ = np.zeros(P, np.bool_)
-    sel = np.empty(P, np.int64)
+    sel = np.empty(P, np.uint64)  # unsigned: see u64
     hF = np.empty(F)
     sh8 = np.empty((1, 8), np.float32)
     for y in range(r0, r1):
@@ -202,16 +215,17 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                     for x in range(width):
                         rowS[i, x] += mono[x] * k
             b = diff[j]
-            for x in range(width):
-                acc = 0.0
-                for c in range(cd):
-                    acc += b[y, x, c]
-                mono[x] = acc / cd
-            for i in range(len(d_moments)):
-                k = decode[d_moments[i], j]
-                if k != 0.0:
-                    for x in range(width):
-                        rowD[i, x] += mono[x] * k
+            if d_used[j]:  # (the second-order diffuse photographs are not read: nothing uses their moments)
+                for x in range(width):
+                    acc = 0.0
+                    for c in range(cd):
+                        acc += b[y, x, c]
+                    mono[x] = acc / cd
+                for i in range(len(d_moments)):
+                    k = decode[d_moments[i], j]
+                    if k != 0.0:
+                        for x in range(width):
+                            rowD[i, x] += mono[x] * k
             if j == i_full:
                 k = decode[0, i_full]
                 for x in range(width):
@@ -259,7 +273,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
             if do_normals:
                 # --- reflection vector and view angle
                 for l in sel[:n_spec]:
-                    x = x0 + l
+                    x = u64(x0) + l
                     vx, vy, vz = view[vy0, x, 0], view[vy0, x, 1], view[vy0, x, 2]
                     s_full = rowS[i1, x]
                     inv1 = 1.0 / s_full if s_full > 0 else nan
@@ -369,7 +383,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                         tailu_[l] = spread if math.isfinite(tail) else nan
                         for j in range(F):
                             itg[l, j] = (1 - w) * lk[l, j] + w * lk[l, F + j]
-                        mem[l] = fresnel_member(rowS[i1, x0 + l], itg, l, f0, F, hF)
+                        mem[l] = fresnel_member(rowS[i1, u64(x0) + l], itg, l, f0, F, hF)
                     for l in sel[:n_spec]:
                         member = mem[l]
                         lo = min(max(int(member), 0), F - 2)
@@ -392,7 +406,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                         th[l] = clip((am[l] - applied) * 0.5, 0.0, math.pi / 2)
                 # --- the normal, the maps read at the final view angle, flags and confidence
                 for l in sel[:n_spec]:
-                    x = x0 + l
+                    x = u64(x0) + l
                     vx, vy, vz = vv[l, 0], vv[l, 1], vv[l, 2]
                     rx, ry, rz = rr[l, 0], rr[l, 1], rr[l, 2]
                     cos_vr, theta, sigma, sigma2 = cvr[l], th[l], sg[l], sg2[l]
@@ -439,7 +453,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                     flg[l] = flags
                 if do_aniso:
                     for l in sel[:n_spec]:
-                        x = x0 + l
+                        x = u64(x0) + l
                         theta = th[l]
                         nx, ny, nz = nn[l, 0], nn[l, 1], nn[l, 2]
                         s1, s2, e1x, e1y, e1z = cov[l, 0], cov[l, 1], cov[l, 2], cov[l, 3], cov[l, 4]
@@ -475,7 +489,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
             for l in range(n):
                 x = x0 + l
                 flags = flg[l]
-                specular = q < n_spec and sel[q] == l
+                specular = q < n_spec and sel[q] == u64(l)
                 if specular:
                     q += 1
                 elif do_normals:

@@ -109,6 +109,19 @@ def test_missing_patterns(chart, lost):
     assert_same_maps(*both(cap, prog, lut))
 
 
+def test_anisotropic_set_without_a_second_order_pattern(aniso):
+    """Found here: the numpy path raised KeyError 'q-1' (the five-pattern tables need all five moments)."""
+    prog, lut = aniso
+    sc = make_scene("sphere", SimCamera(32, 32))
+    D, S = render_patterns(sc, LAYOUT, prog)
+    cap = Capture({p: S[i] for i, p in enumerate(prog.patterns) if p != "q-1"},
+                  {p: D[i] for i, p in enumerate(prog.patterns) if p != "q-1"}, sc.camera.K, sc.camera.pose)
+    res = estimate_maps(cap, prog, lut)
+    assert res.missing == ["q-1"] and {"sigma", "beckmann_m", "tangent"} <= set(res.omitted)
+    assert np.isfinite(res.maps["specular_normal"]).any()
+    assert_same_maps(estimate_maps(cap, prog, lut, kernel="numpy").maps, res.maps)
+
+
 def test_input_layouts_mono_rgb_strided_read_only_and_other_dtypes(chart):
     """Whatever the photographs' layout, the kernel reads them where they are (or copies the odd one)."""
     sc, prog, lut, D, S = chart
@@ -136,3 +149,40 @@ def test_unknown_kernel_is_refused(chart):
     sc, prog, lut, D, S = chart
     with pytest.raises(ValueError, match="kernel must be 'fused' or 'numpy'"):
         estimate_maps(capture_of(sc, prog, D, S), prog, lut, kernel="cuda")
+
+
+def test_one_compiled_signature_for_every_session():
+    """``warm()`` (run by ``make install``) compiles what sessions of any pattern count and layout then use."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import numpy as np
+        from lightstage.messages.layouts import even_layout
+        from lightstage.messages.patterns import SETS, compile_program
+        from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+        from lightstage.nodes.roughness import fused
+        from lightstage.nodes.roughness.estimate import Capture, estimate_maps
+        from lightstage.nodes.roughness.fused_kernel import kernel
+        from lightstage.nodes.roughness.lut import get_lut
+        fused.warm()
+        L = even_layout()
+        for name in ("isotropic",):  # the pattern count changes below; the set's method is a value, not a type
+            prog = compile_program(L, SETS[name], 16)
+            lut = get_lut(prog, L)
+            sc = make_scene("sphere", SimCamera(16, 16))
+            D, S = render_patterns(sc, L, prog)
+            for keep in (prog.patterns, prog.patterns[:4]):
+                spec = {p: S[i] for i, p in enumerate(prog.patterns) if p in keep}
+                diff = {p: np.ascontiguousarray(D[i][..., 1]) for i, p in enumerate(prog.patterns) if p in keep}
+                for a in diff.values():
+                    a.flags.writeable = False
+                cap = Capture(spec, diff, sc.camera.K, sc.camera.pose, saturated=np.zeros((16, 16), bool),
+                              noise={"dn_per_unit": 100.0, "e_per_dn": 2.0}, scale_map=np.full((16, 16), 90.0))
+                estimate_maps(cap, prog, lut)
+        print(len(kernel.signatures))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-1] == "1", out.stdout

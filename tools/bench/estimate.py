@@ -4,17 +4,22 @@
 
 For each size, the simulator renders the ``orange`` scene under the
 isotropic set (7 patterns; specular mono float32, diffuse RGB float32, the
-separated inputs of the roughness node). Timed side by side:
+separated inputs of the roughness node; the orange covers 64 % of the
+image, the rest has no specular signal; ``--scene plane`` fills it). Timed
+side by side, interleaved:
 
 * ``estimate``: :func:`nodes.roughness.estimate.estimate_maps`, every output
-  including confidence, flags and validity (the table is built beforehand),
-  with its default threads (one per core; also timed once with one thread);
+  including confidence, flags and validity (the table is built and the kernel
+  compiled beforehand), the fused kernel with its default threads (one per
+  core) and with one thread;
+* ``numpy``: the reference numpy path (``kernel="numpy"``), default threads;
 * ``floor``: one tiled pass that reads every input once and writes every
   output once (the least any implementation must move through memory).
 
-Peak memory is measured with tracemalloc (numpy reports its buffers there)
-and given as a multiple of the input bytes. Prints a table, then one JSON
-line. Targets at 2048 x 2048: time <= 6x the floor, peak <= 3x the inputs.
+Peak memory is measured with tracemalloc (numpy and numba report their
+buffers there) and given as a multiple of the input bytes. Prints a table,
+then one JSON line. Targets (issue 18) at 2048^2 and 4096^2: <= 2x the floor
+with all cores and with one, peak <= 1.5x the inputs.
 """
 
 from __future__ import annotations
@@ -54,68 +59,84 @@ def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536) -> dict
     return outs
 
 
-def measure(size: int, repeats: int, program, lut) -> dict:
+def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene_name: str = "orange") -> dict:
     cam = SimCamera(size, size)
-    scene = make_scene("orange", cam)
+    scene = make_scene(scene_name, cam)
     D, S = render_patterns(scene, LAYOUT, program)
     cap = Capture({p: S[i] for i, p in enumerate(program.patterns)},
                   {p: D[i] for i, p in enumerate(program.patterns)}, cam.K, cam.pose)
     del D, S
     input_bytes = sum(a.nbytes for a in cap.specular.values()) + sum(a.nbytes for a in cap.diffuse.values())
+    specular_fraction = float(np.mean(cap.specular["full"] > 0))  # the pixels the specular stages run on
     res = estimate_maps(cap, program, lut)  # warm-up, and the output shapes for the floor
     shapes = {k: v.shape for k, v in res.maps.items()}
     output_bytes = sum(v.nbytes for v in res.maps.values())
     del res
-    t_est, t_floor = [], []
-    for _ in range(repeats):  # interleaved, so machine noise hits both alike
+    t_est, t_one, t_floor, t_numpy = [], [], [], []
+    for i in range(repeats):  # interleaved, so machine noise hits all alike
         t0 = time.perf_counter()
         floor_pass(cap, shapes)
         t_floor.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         estimate_maps(cap, program, lut)
         t_est.append(time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    estimate_maps(cap, program, lut, workers=1)
-    one_worker = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        estimate_maps(cap, program, lut, workers=1)
+        t_one.append(time.perf_counter() - t0)
+        if i < numpy_repeats:
+            t0 = time.perf_counter()
+            estimate_maps(cap, program, lut, kernel="numpy")
+            t_numpy.append(time.perf_counter() - t0)
     tracemalloc.start()
     base, _ = tracemalloc.get_traced_memory()
     tracemalloc.reset_peak()
     estimate_maps(cap, program, lut)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    est, flo = statistics.median(t_est), statistics.median(t_floor)
-    best_ratio = min(t_est) / min(t_floor)
-    return {"size": size, "megapixels": size * size / 1e6, "input_MB": round(input_bytes / 1e6, 1),
+    est, one, flo = statistics.median(t_est), statistics.median(t_one), statistics.median(t_floor)
+    return {"size": size, "scene": scene_name, "specular_fraction": round(specular_fraction, 3),
+            "megapixels": size * size / 1e6, "input_MB": round(input_bytes / 1e6, 1),
             "output_MB": round(output_bytes / 1e6, 1), "estimate_s": round(est, 4), "floor_s": round(flo, 4),
             "ratio_to_floor": round(est / flo, 2), "workers": min(4, os.cpu_count() or 1),
-            "estimate_1_worker_s": round(one_worker, 4), "ratio_of_best_times": round(best_ratio, 2),
+            "estimate_1_worker_s": round(one, 4), "ratio_1_worker": round(one / flo, 2),
+            "per_repeat_ratios": [round(e / f, 2) for e, f in zip(t_est, t_floor)],
+            "per_repeat_ratios_1_worker": [round(e / f, 2) for e, f in zip(t_one, t_floor)],
+            "numpy_s": round(statistics.median(t_numpy), 4) if t_numpy else None,
+            "numpy_over_fused": round(statistics.median(t_numpy) / est, 2) if t_numpy else None,
             "estimate_s_per_MP": round(est / (size * size / 1e6), 4),
             # inputs live before and after; the peak counts them plus outputs and temporaries
             "peak_over_inputs": round((peak - base + input_bytes) / input_bytes, 2)}
 
 
 LAYOUT = even_layout()
+TARGET_RATIO, TARGET_PEAK = 2.0, 1.5  # issue 18, at 2048^2 and 4096^2
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="512,1024,2048,4096")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--numpy-repeats", type=int, default=1, help="runs of the reference numpy path (slow)")
+    ap.add_argument("--scene", default="orange", help="simulator scene (orange: 64 %% of the image has specular "
+                    "signal; plane: all of it)")
     args = ap.parse_args(argv)
     program = compile_program(LAYOUT, SETS["isotropic"], 16)
     lut = get_lut(program, LAYOUT)
     rows = []
     for size in (int(s) for s in args.sizes.split(",")):
-        r = measure(size, args.repeats, program, lut)
+        r = measure(size, args.repeats, program, lut, args.numpy_repeats, args.scene)
         rows.append(r)
-        print(f"{size:5d}^2  estimate {r['estimate_s']:7.3f} s  floor {r['floor_s']:6.3f} s  ratio "
-              f"{r['ratio_to_floor']:5.2f}  {r['estimate_s_per_MP']:.3f} s/MP  peak {r['peak_over_inputs']:.2f}x inputs",
+        print(f"{size:5d}^2  estimate {r['estimate_s']:7.3f} s (1 thread {r['estimate_1_worker_s']:.3f} s)  floor "
+              f"{r['floor_s']:6.3f} s  ratio {r['ratio_to_floor']:5.2f} (1 thread {r['ratio_1_worker']:.2f})  "
+              f"numpy path {r['numpy_s'] or float('nan'):.3f} s  peak {r['peak_over_inputs']:.2f}x inputs",
               file=sys.stderr)
     main_row = next((r for r in rows if r["size"] == 2048), rows[-1])
+    judged = [r for r in rows if r["size"] >= 2048] or rows[-1:]
     per_mp = [r["estimate_s_per_MP"] for r in rows]
-    out = {"benchmark": "estimate", "pattern_set": "isotropic", "rows": rows,
-           "at_2048": main_row, "target_ratio": 6.0, "target_peak": 3.0,
-           "meets_target": main_row["ratio_to_floor"] <= 6.0 and main_row["peak_over_inputs"] <= 3.0,
+    out = {"benchmark": "estimate", "pattern_set": "isotropic", "scene": args.scene, "rows": rows,
+           "at_2048": main_row, "target_ratio": TARGET_RATIO, "target_peak": TARGET_PEAK,
+           "meets_target": all(max(r["ratio_to_floor"], r["ratio_1_worker"]) <= TARGET_RATIO
+                               and r["peak_over_inputs"] <= TARGET_PEAK for r in judged),
            "time_growth": "linear in pixels" if max(per_mp) <= 1.5 * min(per_mp) else
            f"per-MP time varies {min(per_mp):.3f}..{max(per_mp):.3f} s"}
     print(json.dumps(out))
