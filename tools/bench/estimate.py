@@ -1,12 +1,12 @@
 """Map-estimation benchmark: the estimator against a memory-bound floor, in the same run.
 
-    python -m tools.bench.estimate [--sizes 512,1024,2048,4096] [--repeats 3]
+    python -m lightstage.tools.bench.estimate [--sizes 512,1024,2048,4096] [--repeats 3] [--scene orange]
 
 For each size, the simulator renders the ``orange`` scene under the
 isotropic set (7 patterns; specular mono float32, diffuse RGB float32, the
 separated inputs of the roughness node; the orange covers 64 % of the
-image, the rest has no specular signal; ``--scene plane`` fills it). Timed
-side by side, interleaved:
+image, the rest has no specular signal; ``--scene`` picks another, each row
+says its ``specular_fraction``). Timed side by side, interleaved:
 
 * ``estimate``: :func:`nodes.roughness.estimate.estimate_maps`, every output
   including confidence, flags and validity (the table is built and the kernel
@@ -118,7 +118,7 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--numpy-repeats", type=int, default=1, help="runs of the reference numpy path (slow)")
     ap.add_argument("--scene", default="orange", help="simulator scene (orange: 64 %% of the image has specular "
-                    "signal; plane: all of it)")
+                    "signal, plane 68 %%; the rows say which fraction)")
     args = ap.parse_args(argv)
     program = compile_program(LAYOUT, SETS["isotropic"], 16)
     lut = get_lut(program, LAYOUT)
