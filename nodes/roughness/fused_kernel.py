@@ -62,16 +62,6 @@ def locate(g0, inv, n, x, clamp):
 
 
 @helper
-def bilinear(tab, ia, wa, ib, wb, k):
-    """tab[a, b, k] interpolated as lut._interp2 does (along b, then a)."""
-    c00, c01 = tab[ia, ib, k], tab[ia, ib + 1, k]
-    c10, c11 = tab[ia + 1, ib, k], tab[ia + 1, ib + 1, k]
-    lo = c00 + (c01 - c00) * wb
-    hi = c10 + (c11 - c10) * wb
-    return lo + (hi - lo) * wa
-
-
-@helper
 def interp_into(flat, nb, K, ia, wa, ib, wb, k0, count, out, row):
     """Channels k0 .. k0 + count of a table flattened as [(a * nb + b) * K + k], bilinear in float32 (as
     lut._interp2 computes it): out[row, :count]. Contiguous channels, so the loop vectorises; ``row``
@@ -150,6 +140,8 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
     K = cells.shape[2]
     cells_flat = cells.reshape(-1)
     members_flat = members.reshape(-1)
+    shape_flat = shape_tab.reshape(-1)
+    diffuse_flat = diffuse_tab.reshape(-1)
     KM = members.shape[2] * members.shape[3]
     do_normals, do_rough, do_aniso, trace = modes[0] != 0, modes[1] != 0, modes[2] != 0, modes[3] != 0
     has_sat, has_noise, noise_map, nonlinear = modes[4] != 0, modes[5] != 0, modes[6] != 0, modes[7] != 0
@@ -198,6 +190,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
     sel = np.empty(P, np.uint64)  # unsigned: see u64
     hF = np.empty(F)
     sh8 = np.empty((1, 8), np.float32)
+    small = np.empty((1, 4), np.float32)  # a lookup's few values (diffuse bias and irradiance, lobe shape)
     for y in range(r0, r1):
         # the row's moments, pattern by pattern: one tuple lookup per row and contiguous loops over x
         rowS[:] = 0.0
@@ -302,10 +295,9 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                         oa, ob = math.copysign(1 - abs(ob), oa), math.copysign(1 - abs(oa), ob)
                     ia, wa = locate(og0, oinv, on, oa, True)
                     ib, wb = locate(og0, oinv, on, ob, True)
-                    nx = px + bilinear(diffuse_tab, ia, wa, ib, wb, 0)
-                    ny = py + bilinear(diffuse_tab, ia, wa, ib, wb, 1)
-                    nz = pz + bilinear(diffuse_tab, ia, wa, ib, wb, 2)
-                    irr[l] = bilinear(diffuse_tab, ia, wa, ib, wb, 3)
+                    interp_into(diffuse_flat, on, 4, ia, wa, ib, wb, 0, 4, small, 0)
+                    nx, ny, nz = px + small[0, 0], py + small[0, 1], pz + small[0, 2]
+                    irr[l] = small[0, 3]
                     inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
                     a_ndiff[y, x, 0], a_ndiff[y, x, 1], a_ndiff[y, x, 2] = nx * inv, ny * inv, nz * inv
             if do_rough:
@@ -349,8 +341,8 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                         for _ in range(shape_iterations):
                             ia, wa = locate(tg0, tinv, tn, th[l], True)
                             ib, wb = locate(sg0, sinv, sn, math.sqrt(maximum(sigma2, 0.0)), False)
-                            dd = nan_to_num(bilinear(shape_tab, ia, wa, ib, wb, 0), big)
-                            cc = nan_to_num(bilinear(shape_tab, ia, wa, ib, wb, 1), big)
+                            interp_into(shape_flat, sn, 2, ia, wa, ib, wb, 0, 2, small, 0)
+                            dd, cc = nan_to_num(small[0, 0], big), nan_to_num(small[0, 1], big)
                             sigma2 = (1.0 - (k0 - dd * alpha_g - cc * beta_g)) / 3.0
                         f0_, f1_, f2_ = e0 - dd * a0 - cc * b0, e1 - dd * a1 - cc * b1, e2 - dd * a2 - cc * b2
                         kk = (f0_ * q0 + f1_ * q1 + f2_ * q2) / qq
