@@ -125,11 +125,12 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
     """Maps of one camera (see module docstring). Pure function of its inputs.
 
     Tiles of ``tile_px`` pixels are processed by ``workers`` threads (default:
-    the CPU count, at most 4); numpy releases the GIL inside each operation and
-    tiles write disjoint rows, so the result does not depend on ``workers``.
+    the CPU count, at most 4); numpy releases the GIL inside each operation, the
+    compiled kernel for its whole tile, and tiles write disjoint rows, so the
+    result does not depend on ``workers``.
     ``progress("estimate", tiles_done, tiles)`` is called as tiles finish.
     ``kernel``: ``"fused"`` (one compiled pass per tile, ``fused.py``) or ``"numpy"`` (the reference the
-    tests hold the fused kernel to; ~5x slower, a tile's temporaries in memory).
+    tests hold the fused kernel to; 3.5x slower in ``tools.bench.estimate``, a tile's temporaries in memory).
     """
     if kernel not in ("fused", "numpy"):
         raise ValueError(f"kernel must be 'fused' or 'numpy', got {kernel!r}")
