@@ -167,16 +167,15 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
             for n in out_names}
     tile_rows = max(1, tile_px // w)  # tiles of ~64 k pixels keep the temporaries in cache
     if kernel == "fused":
-        inputs = (fused.uniform([capture.specular[p] for p in available]),
-                  fused.uniform([capture.diffuse[p] for p in available]))
+        prepared = fused.prepare(capture, available, decode, names, lut, maps, do_normals=do_normals,
+                                 do_rough=do_rough, do_aniso=do_aniso, min_confidence=min_confidence)
 
     def run(r0: int) -> None:
         rows = slice(r0, min(h, r0 + tile_rows))
         if kernel == "fused":
             view = view_vectors(capture.K, capture.pose, h, w, rows=rows, distortion=capture.distortion,
                                 dtype=np.float32) if do_normals else None
-            fused.estimate_rows(capture, rows, view, decode, names, lut, maps, do_normals=do_normals,
-                                do_rough=do_rough, do_aniso=do_aniso, min_confidence=min_confidence, inputs=inputs)
+            fused.estimate_rows(prepared, rows, view)
             return
         # Only a tile of rows is gathered at a time: the inputs are never copied whole.
         spec = np.stack([capture.specular[p][rows] for p in available])

@@ -14,11 +14,10 @@ Arithmetic is float64 inside the kernel (float32 in the numpy path), so the
 two agree within float32 rounding: a pixel sitting on a flag's threshold may
 fall on either side of it.
 
-Array contract of :func:`estimate_rows`: every input photograph is an
-(h, w, c) float32 view (a mono (h, w) image as (h, w, 1)), all specular
-photographs of one numba type, all diffuse ones of one (see
-:func:`uniform`); the outputs are the full (h, w[, 3]) maps, written at
-``rows`` only.
+Array contract of the kernel (:func:`prepare` makes its arguments once per
+call): every input photograph is a read-only C-contiguous (h, w, c) float32
+view (a mono (h, w) image as (h, w, 1), see :func:`uniform`); the outputs are
+the full (h, w[, 3]) maps, written at ``rows`` only.
 """
 
 from __future__ import annotations
@@ -99,7 +98,7 @@ def uniform(arrays: list[np.ndarray]):
 def warm() -> None:
     """Compile the kernel now, for the one signature every session uses; numba caches it on disk.
 
-    ``make install`` runs this, so no node compiles it (~15 s) in the middle of a session. Loops over no rows.
+    ``make install`` runs this, so no node compiles it (~25 s) in the middle of a session. Loops over no rows.
     """
     from .fused_kernel import kernel
 
@@ -112,21 +111,18 @@ def warm() -> None:
            np.zeros((1, 1, 1), f32), np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.uint8))
 
 
-def estimate_rows(cap, rows: slice, view: np.ndarray | None, decode: np.ndarray, names, lut: RoughnessLUT,
-                  maps: dict, *, do_normals: bool, do_rough: bool, do_aniso: bool, min_confidence: float,
-                  inputs: tuple) -> None:
-    """Every map of ``rows`` (the fused counterpart of ``estimate._estimate_tile``; same arguments)."""
+def prepare(cap, available: list[str], decode: np.ndarray, names, lut: RoughnessLUT, maps: dict, *,
+            do_normals: bool, do_rough: bool, do_aniso: bool, min_confidence: float) -> tuple:
+    """The kernel's arguments but the rows, made once per ``estimate_maps`` call (the maps are written in place).
+
+    Nothing here is copied per tile: the photographs (see :func:`uniform`), the saturation mask and the HDR scale
+    map are made kernel-ready once (a copy only where they are not already C-contiguous of the kernel's dtype).
+    """
     from .estimate import FLAGS, HARD_FLAGS, MODEL_SCALE, SOFT_FLAGS, TAIL_MARGIN, GRAZING_DEG
-    spec, diff = inputs
-    h, w = cap.shape
+
     dummy2 = np.zeros((1, 1), np.float32)
     dummy3 = np.zeros((1, 1, 3), np.float32)
-    out2 = tuple(maps.get(n, dummy2) for n in OUT2)
-    out3 = tuple(maps.get(n, dummy3) for n in OUT3)
     albedo = maps["diffuse_albedo"]
-    albedo = albedo[..., None] if albedo.ndim == 2 else albedo
-    idx = np.array([names.index(m) if m in names else -1 for m in MOMENTS], np.int64)
-    i_full = int(np.flatnonzero(decode[0])[0])
     sat = np.zeros((1, 1), np.uint8) if cap.saturated is None else np.ascontiguousarray(
         cap.saturated.view(np.uint8) if cap.saturated.dtype == np.bool_ else cap.saturated.astype(np.uint8))
     noise = cap.noise if cap.noise and cap.noise.get("dn_per_unit", 0) > 0 else None
@@ -137,17 +133,30 @@ def estimate_rows(cap, rows: slice, view: np.ndarray | None, decode: np.ndarray,
             np.ascontiguousarray(cap.scale_map, np.float32)
         noise_e = float(noise.get("e_per_dn", 0.0))
         noise_floor = 2 * (noise.get("read_noise_dn", 0.0) ** 2 + noise.get("quantization_dn", 0.0) ** 2)
-    soft = np.array([[FLAGS[k], f] for k, f in SOFT_FLAGS.items()], np.float64)
-    params = np.array([min_confidence, lut.resid_limit, TAIL_MARGIN, MODEL_SCALE["m_rel"],
-                       MODEL_SCALE["normal_deg"], GRAZING_DEG, noise_e, noise_floor], np.float64)
     modes = np.array([do_normals, do_rough, do_aniso, lut.method == "trace", cap.saturated is not None,
                       noise is not None, noise is not None and cap.scale_map is not None,
                       cap.linearity == "nonlinear", SHAPE_ITERATIONS, int(HARD_FLAGS)], np.int64)
-    view = np.zeros((1, 1, 3), np.float32) if view is None else np.ascontiguousarray(view, np.float32)
+    params = np.array([min_confidence, lut.resid_limit, TAIL_MARGIN, MODEL_SCALE["m_rel"],
+                       MODEL_SCALE["normal_deg"], GRAZING_DEG, noise_e, noise_floor], np.float64)
+    soft = np.array([[FLAGS[k], f] for k, f in SOFT_FLAGS.items()], np.float64)
+    return (uniform([cap.specular[p] for p in available]), uniform([cap.diffuse[p] for p in available]),
+            cap.shape[1], np.ascontiguousarray(decode, np.float64),
+            np.array([names.index(m) if m in names else -1 for m in MOMENTS], np.int64),
+            int(np.flatnonzero(decode[0])[0]), sat, noise_k, modes, params, soft, packed_tables(lut),
+            tuple(maps.get(n, dummy2) for n in OUT2), tuple(maps.get(n, dummy3) for n in OUT3),
+            albedo[..., None] if albedo.ndim == 2 else albedo, maps["flags"], maps["valid"])
+
+
+def estimate_rows(prepared: tuple, rows: slice, view: np.ndarray | None) -> None:
+    """Every map of ``rows`` (the fused counterpart of ``estimate._estimate_tile``); ``view``: the rows' view
+    vectors (h_rows, w, 3), None without normals."""
     from .fused_kernel import kernel  # compiled once, then loaded from numba's cache
 
-    kernel(spec, diff, rows.start, rows.stop, w, view, np.ascontiguousarray(decode, np.float64), idx, i_full, sat,
-           noise_k, modes, params, soft, packed_tables(lut), out2, out3, albedo, maps["flags"], maps["valid"])
+    spec, diff, width, decode, idx, i_full, sat, noise_k, modes, params, soft, tables, out2, out3, albedo, flags, \
+        valid = prepared
+    view = np.zeros((1, 1, 3), np.float32) if view is None else np.ascontiguousarray(view, np.float32)
+    kernel(spec, diff, rows.start, rows.stop, width, view, decode, idx, i_full, sat, noise_k, modes, params, soft,
+           tables, out2, out3, albedo, flags, valid)
 
 
 if __name__ == "__main__":
