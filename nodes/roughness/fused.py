@@ -4,9 +4,9 @@
 the default) or the reference numpy path (``kernel="numpy"``,
 ``estimate._estimate_tile``), tile by tile. Both compute the same quantities
 in the same order; this one reads each input pixel once and writes each
-output pixel once, with no temporaries the size of a tile (the numpy path
-makes ~60 per tile), and computes the specular stages only where there is
-specular signal: elsewhere every specular map is NaN by the numpy path's own
+output pixel once, with one temporary the size of a tile (its view
+vectors; the numpy path makes ~60), and computes the specular stages only
+where there is specular signal: elsewhere every specular map is NaN by the numpy path's own
 arithmetic (E[f] = m_f / m_1 with no m_1), and the kernel writes that
 outcome. Tests compare the two on every map (tests/roughness/test_fused.py).
 

@@ -16,8 +16,10 @@ says its ``specular_fraction``). Timed side by side, interleaved:
 * ``floor``: one tiled pass that reads every input once and writes every
   output once (the least any implementation must move through memory).
 
-Peak memory is measured with tracemalloc (numpy and numba report their
-buffers there) and given as a multiple of the input bytes. Prints a table,
+Peak memory is measured with tracemalloc (numpy reports its buffers there;
+the compiled kernel's own scratch, under 1 MB per thread at 4096 pixels a
+row, comes from numba's allocator and is not counted) and given as a
+multiple of the input bytes. Prints a table,
 then one JSON line. Targets (issue 18) at 2048^2 and 4096^2: <= 2x the floor
 with all cores and with one, peak <= 1.5x the inputs.
 """
