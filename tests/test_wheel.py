@@ -84,4 +84,6 @@ def test_installed_wheel_checks_and_runs_a_capture_from_another_folder(venv, tmp
     demo = subprocess.run([cli, "demo", "--resolution", "48", "--out", "maps", "--timeout", "240"],
                           cwd=tmp_path, env=clean_env(tmp_path), capture_output=True, text=True, timeout=300)
     assert demo.returncode == 0, demo.stderr[-3000:]
+    # nothing compiled the kernel for this installation: the demo says it does, rather than wait silently
+    assert "compiling the estimator's kernel" in demo.stderr, demo.stderr[-3000:]
     assert list((tmp_path / "maps").rglob("specular_albedo*")), sorted(p.name for p in (tmp_path / "maps").rglob("*"))

@@ -15,7 +15,7 @@ from lightstage.messages.rig import RigError, load_rig
 from lightstage.messages.types import Maps, SeparatedFrame, SessionEnd, SessionStart
 from lightstage.nodes.runtime import NodeLogic, main
 from lightstage.nodes.runtime.machine import Driver, Tick
-from . import collect as co
+from . import collect as co, fused
 from .pipeline import SessionInfo, process, program_and_lut, session_info
 from .spec import SPEC
 
@@ -39,6 +39,21 @@ class RoughnessNode(NodeLogic):
         self.ctx.call_every(PROGRESS_PERIOD_S, self._log_progress)
         self.driver = Driver(self.ctx, self.collector, self._execute)
         self.driver.feed(Tick())  # arms the idle exit of replays, should nothing ever come
+        self._load_kernel()
+
+    def _load_kernel(self) -> None:
+        """The estimator's compiled kernel, ready before the first session's maps (on the worker thread, so the
+        session's table and maps queue behind it): where this installation never compiled it, that takes ~25 s."""
+        t0 = time.monotonic()
+
+        def done(compiled, error) -> None:
+            if error is not None:
+                self.ctx.log.error("roughness.kernel", f"the estimator's kernel could not be loaded: {error}")
+            elif compiled:
+                self.ctx.log.info("roughness.kernel", f"compiled the estimator's kernel in "
+                                  f"{time.monotonic() - t0:.1f} s (once per installation: numba caches it)")
+
+        self.ctx.run_in_background(fused.load, done)
 
     def on_message(self, port, msg, meta):
         if isinstance(msg, SessionStart):
@@ -62,7 +77,7 @@ class RoughnessNode(NodeLogic):
     def _prepare_table(self, action: co.PrepareTable) -> None:
         """Build or load the session's table before its frames, on the worker thread (the first build for a
         new layout takes seconds); the maps of the session queue behind it."""
-        t0 = time.monotonic()
+        started = []  # when the job began: it may have queued behind the kernel's compile
         decode_on = self.rig.layout() if self.rig else None
         self.ctx.log.info("roughness.table", f"session {action.session}: preparing the lookup table for layout "
                           f"{action.layout.name} ({action.layout.n} lights; the first build of a layout takes "
@@ -76,10 +91,13 @@ class RoughnessNode(NodeLogic):
                 raise error
             else:
                 self.ctx.log.info("roughness.session", f"session {action.session}: table ready in "
-                                  f"{time.monotonic() - t0:.2f} s", session=action.session)
+                                  f"{time.monotonic() - started[0]:.2f} s", session=action.session)
 
-        self.ctx.run_in_background(lambda: program_and_lut(action.layout, action.patterns, action.bit_depth,
-                                                           decode_on), done)
+        def job():
+            started.append(time.monotonic())
+            return program_and_lut(action.layout, action.patterns, action.bit_depth, decode_on)
+
+        self.ctx.run_in_background(job, done)
 
     def _start_compute(self, job: co.Compute) -> None:
         """The maps of one camera on the worker thread; their outcome comes back as a ``Computed`` event."""

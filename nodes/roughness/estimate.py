@@ -167,6 +167,7 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
             for n in out_names}
     tile_rows = max(1, tile_px // w)  # tiles of ~64 k pixels keep the temporaries in cache
     if kernel == "fused":
+        fused.load(progress)
         prepared = fused.prepare(capture, available, decode, names, lut, maps, do_normals=do_normals,
                                  do_rough=do_rough, do_aniso=do_aniso, min_confidence=min_confidence)
 

@@ -111,6 +111,26 @@ def warm() -> None:
            np.zeros((1, 1, 1), f32), np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.uint8))
 
 
+def load(progress=None) -> bool:
+    """Make the compiled kernel ready in this process; True if it had to be compiled (no cache on disk).
+
+    Loading it from numba's on-disk cache takes ~0.3 s. An installation that never ran :func:`warm` (a wheel
+    installed with pip, a cache directory that was cleared) compiles it here, ~25 s on 2 cores, once: so
+    ``progress(stage, done, total)``, if given, hears of stage ``kernel`` (0 of 1, then 1 of 1) and a wait
+    shows as what it is, not as an estimate that does not start.
+    """
+    from .fused_kernel import kernel
+
+    if kernel.signatures:
+        return False
+    if progress is not None:
+        progress("kernel", 0, 1)
+    warm()
+    if progress is not None:
+        progress("kernel", 1, 1)
+    return bool(kernel.stats.cache_misses)
+
+
 def prepare(cap, available: list[str], decode: np.ndarray, names, lut: RoughnessLUT, maps: dict, *,
             do_normals: bool, do_rough: bool, do_aniso: bool, min_confidence: float) -> tuple:
     """The kernel's arguments but the rows, made once per ``estimate_maps`` call (the maps are written in place).

@@ -48,6 +48,22 @@ def say(text: str) -> None:
     print(f"[demo] {text}", file=sys.stderr, flush=True)
 
 
+def _load_kernel() -> None:
+    """The estimator's compiled kernel, before the graph needs it: an installation that never compiled it (a
+    wheel from pip; ``make install`` does it) compiles it now, once, and says so rather than wait silently."""
+    import threading
+
+    from lightstage.nodes.roughness import fused
+
+    notice = threading.Timer(2.0, say, ["compiling the estimator's kernel (the first run of this installation "
+                                        "does, once: ~25 s; numba caches it)"])
+    notice.start()
+    try:
+        fused.load()
+    finally:
+        notice.cancel()
+
+
 def run(args) -> int:
     from lightstage.tools.client import GraphError
     from lightstage.tools.progress import StageBars
@@ -64,6 +80,7 @@ def run(args) -> int:
     launch_file = resolve_launch_file("sim_capture")
     cmd = [sys.executable, "-m", "lightstage.tools.cli", "launch", "--id", graph_id, str(launch_file), f"output_dir:={out}", f"scene:={args.scene}", f"pattern_set:={args.pattern_set}",
            f"resolution:={args.resolution}"]
+    _load_kernel()
     log_path = out / "demo-graph.log"
     say(f"launching {launch_file.name} (log: {log_path})")
     with open(log_path, "w") as log:
