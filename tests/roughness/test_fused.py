@@ -152,7 +152,9 @@ def test_unknown_kernel_is_refused(chart):
 
 
 def test_one_compiled_signature_for_every_session():
-    """``warm()`` (run by ``make install``) compiles what sessions of any pattern count and layout then use."""
+    """``warm()`` (run by ``make install``) compiles what sessions of any pattern count and layout then use; the
+    first estimate of a process makes the kernel ready through it (``fused.load``) and says so as progress stage
+    ``kernel``, the later ones do not."""
     import subprocess
     import sys
     import textwrap
@@ -162,11 +164,10 @@ def test_one_compiled_signature_for_every_session():
         from lightstage.messages.layouts import even_layout
         from lightstage.messages.patterns import SETS, compile_program
         from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
-        from lightstage.nodes.roughness import fused
         from lightstage.nodes.roughness.estimate import Capture, estimate_maps
         from lightstage.nodes.roughness.fused_kernel import kernel
         from lightstage.nodes.roughness.lut import get_lut
-        fused.warm()
+        stages = []
         L = even_layout()
         for name in ("isotropic",):  # the pattern count changes below; the set's method is a value, not a type
             prog = compile_program(L, SETS[name], 16)
@@ -180,9 +181,12 @@ def test_one_compiled_signature_for_every_session():
                     a.flags.writeable = False
                 cap = Capture(spec, diff, sc.camera.K, sc.camera.pose, saturated=np.zeros((16, 16), bool),
                               noise={"dn_per_unit": 100.0, "e_per_dn": 2.0}, scale_map=np.full((16, 16), 90.0))
-                estimate_maps(cap, prog, lut)
+                estimate_maps(cap, prog, lut, progress=lambda stage, done, total: stages.append((stage, done)))
+        print([s for s in stages if s[0] != "estimate"], stages.count(("estimate", 1)))
         print(len(kernel.signatures))
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split()[-1] == "1", out.stdout
+    *_, said, signatures = out.stdout.strip().splitlines()
+    assert said == "[('kernel', 0), ('kernel', 1)] 2", out.stdout  # kernel once, then two estimates
+    assert signatures == "1", out.stdout
