@@ -130,7 +130,7 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
     result does not depend on ``workers``.
     ``progress("estimate", tiles_done, tiles)`` is called as tiles finish.
     ``kernel``: ``"fused"`` (one compiled pass per tile, ``fused.py``) or ``"numpy"`` (the reference the
-    tests hold the fused kernel to; 3.5x slower in ``tools.bench.estimate``, a tile's temporaries in memory).
+    tests hold the fused kernel to; ~3x slower in ``tools.bench.estimate``, a tile's temporaries in memory).
     """
     if kernel not in ("fused", "numpy"):
         raise ValueError(f"kernel must be 'fused' or 'numpy', got {kernel!r}")

@@ -14,7 +14,9 @@ says its ``specular_fraction``). Timed side by side, interleaved:
   core) and with one thread;
 * ``numpy``: the reference numpy path (``kernel="numpy"``), default threads;
 * ``floor``: one tiled pass that reads every input once and writes every
-  output once (the least any implementation must move through memory).
+  output once (the least any implementation must move through memory), on
+  one thread and on as many as the estimate's default; each estimate is
+  judged against the floor on as many threads.
 
 Peak memory is measured with tracemalloc (numpy reports its buffers there;
 the compiled kernel's own scratch, under 1 MB per thread at 4096 pixels a
@@ -33,6 +35,7 @@ import statistics
 import sys
 import time
 import tracemalloc
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -43,12 +46,14 @@ from lightstage.nodes.roughness.estimate import Capture, estimate_maps
 from lightstage.nodes.roughness.lut import get_lut
 
 
-def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536) -> dict:
-    """Read every input once and write every output once, in the estimator's tiles."""
+def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536, workers: int = 1) -> dict:
+    """Read every input once and write every output once, in the estimator's tiles, on ``workers`` threads (numpy
+    releases the GIL in its loops, as the kernel does)."""
     h, w = capture.shape
     tile_rows = max(1, tile_px // w)
     outs = {k: np.empty(s, np.float32) for k, s in out_shapes.items()}
-    for r0 in range(0, h, tile_rows):
+
+    def tile(r0: int) -> None:
         rows = slice(r0, min(h, r0 + tile_rows))
         acc = np.zeros((rows.stop - rows.start, w), np.float32)
         for img in capture.specular.values():
@@ -58,6 +63,13 @@ def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536) -> dict
                 acc += img[rows, :, c]
         for k, o in outs.items():
             o[rows] = acc[..., None] if o.ndim == 3 else acc
+
+    if workers <= 1:
+        for r0 in range(0, h, tile_rows):
+            tile(r0)
+    else:
+        with ThreadPoolExecutor(workers) as pool:
+            list(pool.map(tile, range(0, h, tile_rows)))
     return outs
 
 
@@ -74,11 +86,15 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
     shapes = {k: v.shape for k, v in res.maps.items()}
     output_bytes = sum(v.nbytes for v in res.maps.values())
     del res
-    t_est, t_one, t_floor, t_numpy = [], [], [], []
+    workers = min(4, os.cpu_count() or 1)  # estimate_maps's default
+    t_est, t_one, t_floor, t_floor_all, t_numpy = [], [], [], [], []
     for i in range(repeats):  # interleaved, so machine noise hits all alike
         t0 = time.perf_counter()
         floor_pass(cap, shapes)
         t_floor.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        floor_pass(cap, shapes, workers=workers)
+        t_floor_all.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         estimate_maps(cap, program, lut)
         t_est.append(time.perf_counter() - t0)
@@ -95,13 +111,16 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
     estimate_maps(cap, program, lut)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    est, one, flo = statistics.median(t_est), statistics.median(t_one), statistics.median(t_floor)
+    est, one = statistics.median(t_est), statistics.median(t_one)
+    flo, flo_all = statistics.median(t_floor), statistics.median(t_floor_all)
     return {"size": size, "scene": scene_name, "specular_fraction": round(specular_fraction, 3),
             "megapixels": size * size / 1e6, "input_MB": round(input_bytes / 1e6, 1),
-            "output_MB": round(output_bytes / 1e6, 1), "estimate_s": round(est, 4), "floor_s": round(flo, 4),
-            "ratio_to_floor": round(est / flo, 2), "workers": min(4, os.cpu_count() or 1),
-            "estimate_1_worker_s": round(one, 4), "ratio_1_worker": round(one / flo, 2),
-            "per_repeat_ratios": [round(e / f, 2) for e, f in zip(t_est, t_floor)],
+            "output_MB": round(output_bytes / 1e6, 1), "workers": workers,
+            # each side on as many threads as the other: all cores against the floor on all cores, one against one
+            "estimate_s": round(est, 4), "floor_s": round(flo_all, 4), "ratio_to_floor": round(est / flo_all, 2),
+            "estimate_1_worker_s": round(one, 4), "floor_1_worker_s": round(flo, 4),
+            "ratio_1_worker": round(one / flo, 2),
+            "per_repeat_ratios": [round(e / f, 2) for e, f in zip(t_est, t_floor_all)],
             "per_repeat_ratios_1_worker": [round(e / f, 2) for e, f in zip(t_one, t_floor)],
             "numpy_s": round(statistics.median(t_numpy), 4) if t_numpy else None,
             "numpy_over_fused": round(statistics.median(t_numpy) / est, 2) if t_numpy else None,
@@ -128,8 +147,9 @@ def main(argv=None) -> None:
     for size in (int(s) for s in args.sizes.split(",")):
         r = measure(size, args.repeats, program, lut, args.numpy_repeats, args.scene)
         rows.append(r)
-        print(f"{size:5d}^2  estimate {r['estimate_s']:7.3f} s (1 thread {r['estimate_1_worker_s']:.3f} s)  floor "
-              f"{r['floor_s']:6.3f} s  ratio {r['ratio_to_floor']:5.2f} (1 thread {r['ratio_1_worker']:.2f})  "
+        print(f"{size:5d}^2  estimate {r['estimate_s']:7.3f} s vs floor {r['floor_s']:6.3f} s, ratio "
+              f"{r['ratio_to_floor']:5.2f}  (1 thread {r['estimate_1_worker_s']:.3f} s vs {r['floor_1_worker_s']:.3f} s, "
+              f"{r['ratio_1_worker']:.2f})  "
               f"numpy path {r['numpy_s'] or float('nan'):.3f} s  peak {r['peak_over_inputs']:.2f}x inputs",
               file=sys.stderr)
     main_row = next((r for r in rows if r["size"] == 2048), rows[-1])
