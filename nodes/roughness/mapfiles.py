@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import json
 import os
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -131,20 +132,25 @@ def preview_scale(name: str, arr: np.ndarray, shown: np.ndarray | None = None) -
     return {"encoding": "linear value / white", "white": float(top)}
 
 
-def preview(name: str, arr: np.ndarray, shown: np.ndarray | None = None) -> np.ndarray:
+def preview(name: str, arr: np.ndarray, shown: np.ndarray | None = None, scale: dict | None = None) -> np.ndarray:
     """The preview image of a map: uint16 (or uint8 for flags/valid), RGB or grey, no NaN; pixels outside
-    ``shown`` (bool, H x W) black."""
+    ``shown`` (bool, H x W) black. ``scale``: :func:`preview_scale` of the same arguments, if already known."""
     if arr.dtype == np.uint8:
         return arr
-    a = np.nan_to_num(arr.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-    scale = preview_scale(name, arr, shown)
+    scale = preview_scale(name, arr, shown) if scale is None else scale
+    a = arr.astype(np.float32)  # a copy, then worked on in place (the same float32 operations, fewer temporaries)
+    np.nan_to_num(a, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
     if name in NORMALS:
-        v = (a + 1) / 2
+        a += 1
+        a /= 2
     elif name in ALBEDOS:
-        v = srgb_encode(a / max(scale["white"], 1e-12))
+        a /= max(scale["white"], 1e-12)
+        a = srgb_encode(a)
     else:
-        v = a / scale["white"]
-    out = np.rint(np.clip(v, 0, 1) * 65535).astype(np.uint16)
+        a /= scale["white"]
+    np.clip(a, 0, 1, out=a)
+    a *= 65535
+    out = np.rint(a, out=a).astype(np.uint16)
     if shown is not None:
         out[~shown] = 0
     return out
@@ -186,29 +192,45 @@ def summarise(maps: dict) -> dict:
     return out
 
 
-def write_maps(folder: Path, maps: dict, sidecar: dict, progress=None, write_textures: bool = False) -> dict:
+def _write_map(folder: Path, name: str, maps: dict, attrs: dict, colour: dict) -> tuple[dict, dict]:
+    """One map's EXR (not for uint8 maps) and PNG preview: (its ``files`` entry, its preview scale)."""
+    arr = maps[name]
+    entry = {}
+    if arr.dtype != np.uint8:
+        is_colour = name == "diffuse_albedo" and arr.ndim == 3
+        write_exr(folder / f"{name}.exr", fill_unmeasured(name, arr),
+                  {**attrs, "map": name, **({"colour_space": colour["name"]} if is_colour else {})},
+                  chromaticities=colour["chromaticities"] if is_colour else None)
+        entry["exr"] = f"{name}.exr"
+    shown = preview_mask(name, maps)
+    scale = preview_scale(name, arr, shown)
+    write_png(folder / f"{name}.png", preview(name, arr, shown, scale))
+    entry["png"] = f"{name}.png"
+    entry["shape"] = list(arr.shape)
+    return entry, scale
+
+
+def write_maps(folder: Path, maps: dict, sidecar: dict, progress=None, write_textures: bool = False,
+               workers: int | None = None) -> dict:
     """Write every map (EXR + PNG preview) and the sidecar, and with ``write_textures`` the DCC textures;
-    returns the sidecar as written. ``progress("write", maps_written, maps)`` is called after each map."""
+    returns the sidecar as written. ``progress("write", maps_written, maps)`` is called as maps finish.
+
+    Maps are written by ``workers`` threads (default: one per core, at most 4): the EXR compression, the PNG
+    encoding and numpy's loops release the GIL, and writing, not estimating, is most of the time from a
+    session's last photograph to its maps on disk.
+    """
     folder.mkdir(parents=True, exist_ok=True)
-    files, previews = {}, {}
     attrs = {k: sidecar.get(k, "") for k in ("session", "camera", "layout_hash", "lut_version")}
     colour = colour_space(sidecar)
-    for i, (name, arr) in enumerate(maps.items()):
-        if progress is not None and i:
-            progress("write", i, len(maps))
-        entry = {}
-        if arr.dtype != np.uint8:
-            is_colour = name == "diffuse_albedo" and arr.ndim == 3
-            write_exr(folder / f"{name}.exr", fill_unmeasured(name, arr),
-                      {**attrs, "map": name, **({"colour_space": colour["name"]} if is_colour else {})},
-                      chromaticities=colour["chromaticities"] if is_colour else None)
-            entry["exr"] = f"{name}.exr"
-        shown = preview_mask(name, maps)
-        write_png(folder / f"{name}.png", preview(name, arr, shown))
-        previews[name] = preview_scale(name, arr, shown)
-        entry["png"] = f"{name}.png"
-        entry["shape"] = list(arr.shape)
-        files[name] = entry
+    workers = min(4, os.cpu_count() or 1) if workers is None else max(1, workers)
+    with ThreadPoolExecutor(workers) as pool:
+        written = {name: pool.submit(_write_map, folder, name, maps, attrs, colour) for name in maps}
+        for i, _ in enumerate(as_completed(written.values())):
+            if progress is not None and i + 1 < len(maps):
+                progress("write", i + 1, len(maps))
+        done = {name: f.result() for name, f in written.items()}  # the first error, if any, is raised here
+    files = {name: entry for name, (entry, _) in done.items()}
+    previews = {name: scale for name, (_, scale) in done.items()}
     doc = dict(sidecar, files=files, previews=previews, summary=summarise(maps), conventions={
         "frame": "world: x right, y up, z towards the default camera; camera: OpenCV (x right, y down, z forward)",
         "normals": "unit vectors in the world frame; PNG previews in the OpenGL convention (+Y up), (n + 1) / 2",

@@ -316,8 +316,9 @@ def test_a_missing_photograph_is_named_not_a_traceback(processed):
 
 
 def test_processing_reports_its_stages_in_order_and_bars_draw_them(small, tmp_path):
-    """`process` shows progress: the photographs read, the table, the estimate's tiles and the maps written,
-    each stage from 0 or 1 up to its total (the numbers the terminal bars and the nodes' events show)."""
+    """`process` shows progress: the photographs read, the table, the compiled kernel made ready (the first
+    estimate of a process only), the estimate's tiles and the maps written, each stage from 0 or 1 up to its
+    total (the numbers the terminal bars and the nodes' events show)."""
     import io
 
     from lightstage.tools.capture_folder import process_folder
@@ -325,7 +326,7 @@ def test_processing_reports_its_stages_in_order_and_bars_draw_them(small, tmp_pa
     heard = []
     process_folder(small, tmp_path / "maps", progress=lambda *a: heard.append(a))
     stages = list(dict.fromkeys(stage for stage, _, _ in heard))
-    assert stages == ["read", "table", "estimate", "write"], stages
+    assert stages in (["read", "table", "estimate", "write"], ["read", "table", "kernel", "estimate", "write"]), stages
     for stage in stages:
         seen = [(d, t) for s, d, t in heard if s == stage]
         assert seen[-1][0] == seen[-1][1] and all(0 <= d <= t for d, t in seen), (stage, seen)
@@ -409,3 +410,24 @@ def test_dcc_textures(small, tmp_path):
     n_tan = load("normal_tangent_gl") * 2 - 1
     assert np.allclose(n_tan[valid], maps["specular_normal"][valid], atol=2e-4)
     assert np.all(np.isfinite(load("base_color")))
+
+
+def test_maps_written_on_threads_are_the_files_written_on_one(small, tmp_path):
+    """``write_maps`` writes the maps on a thread pool: the same bytes in every file and the same sidecar as one
+    thread writes, and the ``write`` stage counts every map once, up to all of them."""
+    from lightstage.nodes.roughness.mapfiles import write_maps
+
+    result, side, _ = process_folder(small, None)
+    docs, heard = {}, {}
+    for workers in (1, 3):
+        heard[workers] = []
+        docs[workers] = write_maps(tmp_path / str(workers), result.maps, side, workers=workers,
+                                   progress=lambda *a, w=workers: heard[w].append(a))
+    names = sorted(p.name for p in (tmp_path / "1").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "3").iterdir()) and len(names) > len(result.maps)
+    for name in names:
+        assert (tmp_path / "1" / name).read_bytes() == (tmp_path / "3" / name).read_bytes(), name
+    assert docs[1] == docs[3]
+    n = len(result.maps)
+    for seen in heard.values():
+        assert [d for _, d, _ in seen] == list(range(1, n + 1)) and {s for s, _, t in seen} == {"write"}
