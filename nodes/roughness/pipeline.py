@@ -140,7 +140,8 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     sidecar["warnings"] = list(sidecar.get("warnings", [])) + warnings
     if out_root is not None:
         folder = inside(out_root, check_session_id(info.session), path_component(info.camera, "camera name"))
-        sidecar = write_maps(folder, result.maps, sidecar, progress=progress, write_textures=write_textures)
+        sidecar = write_maps(folder, result.maps, sidecar, progress=progress, write_textures=write_textures,
+                             workers=workers)
         sidecar["folder"] = str(Path(folder).resolve())  # absolute: the caller's working folder is not the node's
     return result, sidecar
 

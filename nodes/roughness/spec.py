@@ -11,7 +11,7 @@ SPEC = NodeSpec(
         "write_textures": Param("bool", False, "also write textures/ for DCC tools: base colour, GGX perceptual "
                                 "roughness, specular, object- and tangent-space normal maps (OpenGL)"),
         "publish_maps": Param("bool", True, "publish the Maps message (all arrays)"),
-        "workers": Param("int", 0, "estimation threads (0: one per core)", minimum=0),
+        "workers": Param("int", 0, "threads that estimate and write the maps (0: one per core)", minimum=0),
         "min_confidence": Param("float", 0.5, "confidence at which a pixel counts as valid", minimum=0.0,
                                 maximum=1.0),
         "hold_max_mb": Param("float", 2048.0, "at most this much of frames waiting for their SessionStart (the "

@@ -17,7 +17,7 @@ def register(sub) -> None:
                                    "('Offline processing') and in tools/capture_folder.py.")
     p.add_argument("folder")
     p.add_argument("--out", help="output root (default: FOLDER/maps); maps go to OUT/<session>/<camera>/")
-    p.add_argument("--workers", type=int, default=0, help="estimation threads (0: one per core)")
+    p.add_argument("--workers", type=int, default=0, help="threads that estimate and write the maps (0: one per core)")
     p.add_argument("--textures", action="store_true", help="also write textures/ for DCC tools (base colour, GGX "
                    "roughness, specular, object- and tangent-space normal maps, OpenGL convention)")
     p.set_defaults(func=run)
