@@ -8,11 +8,14 @@ pytestmark = pytest.mark.slow
 
 
 def test_the_capture_benchmark_measures_a_real_graph(run_dir):
-    r = run(1, 32, exposure_s=0.04, settle_s=0.01, readout_s=0.005, sessions=1, timeout_s=120)
+    r = run(1, 32, exposure_s=0.1, settle_s=0.01, readout_s=0.005, sessions=1, timeout_s=120)  # the bench default
     assert r["steps"] == 14 and r["drops"] == {"reliable": 0, "latest": 0} and r["late_frames"] == 0
     # a step can never be shorter than the simulated hardware (the sensor sleeps until its exposure ends)
-    assert r["hardware_ms"] == 55.0 and r["step_period_ms"] >= r["hardware_ms"]
+    assert r["hardware_ms"] == 115.0 and r["step_period_ms"] >= r["hardware_ms"]
     assert 0 < r["added_ms_mean"] < 50  # generous: the machine may be busy with other tests
     parts = r["camera_side_ms"] + r["light_side_ms"] + r["state_to_first_camera_ms"] + r["settle_overshoot_ms"]
     assert abs(parts + r["camera_spread_ms"] - r["added_ms_mean"]) < 0.05  # the split adds up
     assert r["last_photo_to_maps_s"] is not None and 0 < r["last_photo_to_maps_s"] < 60
+    # the maps timed are usable ones: the photographs are exposed as at the camera's default exposure, whatever
+    # the bench's (at 0.1 s, 64 % of a 4 MP image saturated and no pixel was valid)
+    assert r["maps_valid_fraction"] > 0.3, r["maps_valid_fraction"]

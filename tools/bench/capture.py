@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lightstage.nodes.camera.spec import SPEC as CAMERA_SPEC
+
 TARGET_MS = 2.0
 
 
@@ -56,7 +58,8 @@ def launch_text(cameras: int, resolution: int, *, exposure_s: float, settle_s: f
         lines += [f"  - name: {name}", "    type: camera", "    params:",
                   f"      width: {resolution}", f"      height: {resolution}", f"      eye: {eye}",
                   f"      exposure_s: {exposure_s}", f"      readout_s: {readout_s}", "      realtime: true",
-                  "      noise: false"]
+                  # the photographs exposed as at the camera's default exposure (longer ones would saturate)
+                  f"      gain: {round(CAMERA_SPEC.params['exposure_s'].default / exposure_s, 6)}", "      noise: false"]
     lines += ["  - name: separator", "    type: separator"]
     if maps:
         lines += ["  - name: roughness", "    type: roughness", "    params:", f"      output_dir: {out}"]
@@ -127,8 +130,9 @@ def measure_session(items: list, session: str, cameras: int, settle_s: float, se
         if isinstance(m, FrameNotice) and m.session == session and m.step >= 0 and m.status == "ok":
             shot.setdefault(m.step, []).append(m.capture_ns)
             out.setdefault(m.step, []).append(meta.publish_ns)
-    maps = [m.capture_ns for m, _ in items if isinstance(m, Log) and m.event == "roughness.maps_written"
-            and m.fields.get("session") == session]
+    written = [m for m, _ in items if isinstance(m, Log) and m.event == "roughness.maps_written"
+               and m.fields.get("session") == session]
+    maps = [m.capture_ns for m in written]
     steps = sorted(latch)
     complete = [k for k in steps if len(shot.get(k, [])) == cameras]
     if len(steps) < 2 or len(complete) != len(steps):
@@ -155,6 +159,8 @@ def measure_session(items: list, session: str, cameras: int, settle_s: float, se
             "settle_overshoot_ms": round(1e3 * float(np.mean(settle_late)), 2),
             "state_to_first_camera_ms": round(1e3 * float(np.mean(to_camera)), 2),
             "camera_spread_ms": round(1e3 * float(np.mean(spread)), 2),
+            # what the maps are worth: a bench of saturated photographs would time maps nobody can use
+            "maps_valid_fraction": min((float(m.fields.get("valid_fraction", -1.0)) for m in written), default=None),
             "last_photo_to_maps_s": round((max(maps) - last_photo) / 1e9, 3) if maps and len(maps) >= cameras
             else None}
 
@@ -312,7 +318,8 @@ def main(argv=None) -> None:
         runs.append(r)
         print(f"{n} camera(s) at {args.resolution}^2{'' if r['maps'] else ' (no maps)'}: {r['patterns_per_s']} patterns/s, step {r['step_period_ms']} ms "
               f"for {r['hardware_ms']} ms of hardware: +{r['added_ms_mean']} ms (p95 {r['added_ms_p95']}, camera "
-              f"side {r['camera_side_ms']}); last photograph -> maps {r['last_photo_to_maps_s']} s; drops "
+              f"side {r['camera_side_ms']}); last photograph -> maps {r['last_photo_to_maps_s']} s (valid "
+              f"{r['maps_valid_fraction']}); drops "
               f"{r['drops']}; late simulated frames {r['late_frames']}", file=sys.stderr)
     print(json.dumps({"benchmark": "capture", "runs": runs, "floor_ms": floor, "target_added_ms_per_step": TARGET_MS,
                       "meets_target": all(r["meets_target"] for r in runs)}))
