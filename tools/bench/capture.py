@@ -5,7 +5,8 @@
 
 For each number of cameras it launches a real graph (separate processes, ZeroMQ): simulated lights with
 ``settle_s``, that many simulated cameras at ``resolution``^2 in ``realtime`` mode (a photograph is delivered
-when a triggered sensor would deliver it: the latch, then the exposure, then the readout), one separator,
+when a triggered sensor would deliver it: the latch, then the exposure, then the readout; their gain set so
+the photographs hold what the camera's default exposure gives, not saturated ones), one separator,
 one roughness node writing maps. It runs a warm-up session (the cameras render the scene once; the lookup
 table is built), then measures ``--sessions`` sessions from the outside, through the graph's own lossy topics:
 ``lights/state`` (when each pattern latched), every camera's ``notices`` (when its photograph was taken
@@ -19,7 +20,7 @@ its frame published) and the light side (frame out -> next pattern latched: the 
 sequencer, the LED command). Also: drops on every subscription (reliable and latest), frames the
 simulator computed later than its sensor would have delivered them (``late_frames``: then the numbers
 include simulation time, and say so), and the time from the last photograph to the last camera's maps on
-disk (``--no-maps``: no roughness node). Beside them, in the same run, the machine's floor: a small message
+disk with the lowest valid fraction among the cameras' maps (``--no-maps``: no roughness node). Beside them, in the same run, the machine's floor: a small message
 to an idle process and back over raw pyzmq (:func:`wake_floor_ms`), the two hops every step needs. Prints a line per run, then one JSON line. Target: < 2 ms added per
 step, no drops.
 """
