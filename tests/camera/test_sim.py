@@ -123,3 +123,18 @@ def test_sensor_model_noise_saturation_and_determinism():
     rel = expose(rad, rng=np.random.default_rng(1), relative_noise=0.01, float_output=True,
                  exposure_s=0.01, radiance_scale=2e5)
     assert rel.std() == pytest.approx(0.01 * signal, rel=0.05)
+
+
+@pytest.mark.parametrize("shape, s, dtype", [((6, 9), 3, np.float32), ((8, 4, 3), 2, np.float32),
+                                              ((9, 12, 3), 3, np.float64)])
+def test_pixel_mean_gives_numpys_mean_exactly(shape, s, dtype):
+    """The supersampled sensor's pixel mean: the same values as numpy's mean over the two ray axes, bit for bit
+    (the simulated photographs of every earlier session stay what they were)."""
+    from lightstage.nodes.camera.sim.rig import pixel_mean
+
+    rng = np.random.default_rng(7)
+    rays = (rng.random(shape) * 10 ** rng.uniform(-3, 3, shape)).astype(dtype)
+    h, w = shape[0] // s, shape[1] // s
+    want = rays.reshape(h, s, w, s, *shape[2:]).mean(axis=(1, 3))
+    got = pixel_mean(rays, s)
+    assert got.dtype == want.dtype and got.shape == want.shape and np.array_equal(got, want)

@@ -91,8 +91,9 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
                      progress=None) -> tuple[np.ndarray, np.ndarray]:
     """Diffuse (n_e, h, w, 3) and specular (n_e, h, w) radiance under each row of ``emission`` (n_e, n_leds).
 
-    Only LEDs lit in some row are evaluated (an OLAT row costs one LED). ``progress("render", pixels_done,
-    pixels)``, if given, is called every few tiles.
+    Only LEDs lit in some row are evaluated (an OLAT row costs one LED). ``tile_px``: pixels per tile where the
+    lights are directions; with positions (``lights``), tiles hold ~150 000 pixel-LED samples instead.
+    ``progress("render", pixels_done, pixels)``, if given, is called every few tiles.
     """
     emission = np.atleast_2d(np.asarray(emission, dtype=np.float64))
     if emission.shape[1] != layout.n:
@@ -116,7 +117,9 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
         samples = None
         c = np.asarray(lights.center, dtype=np.float64)
         dist2_c = np.sum((points - c) ** 2, axis=-1).reshape(-1)  # (n*s,)
-        tile_px = min(tile_px, max(64, 150_000 // max(points.shape[0] * points.shape[1], 1)))  # cache-sized tiles
+        # tiles of ~150 000 pixel-LED samples, cache-sized whatever the LED count (an OLAT render's were 4096
+        # pixels of one LED: its time went to the tiles' overhead)
+        tile_px = max(64, 150_000 // max(points.shape[0] * points.shape[1], 1))
     n_s = (samples if samples is not None else points).shape[1]
     E = (np.repeat(emission[:, lit], n_s, axis=1) / n_s).T.astype(np.float32)  # (n*s, n_e)
     Ec = [(np.repeat(emission[:, lit] * gains_c[:, ch][None, :], n_s, axis=1) / n_s).T.astype(np.float32)

@@ -80,6 +80,23 @@ PHOTOGRAPHS_MAX_BYTES = 1 << 30  # beyond this, further noise-free photographs a
 LAZY_ABOVE = 40_000_000  # patterns x rendered pixels beyond which each photograph is rendered when taken
 
 
+def pixel_mean(rays: np.ndarray, s: int) -> np.ndarray:
+    """(h s, w s, ...) -> (h, w, ...): the mean of each pixel's s x s rays.
+
+    The same sums in the same order as ``reshape(h, s, w, s, ...).mean(axis=(1, 3))`` (numpy adds strided
+    axes in sequence), so the same values, without numpy's slow reduction over two strided axes (4x faster).
+    """
+    h, w = rays.shape[0] // s, rays.shape[1] // s
+    v = rays.reshape(h, s, w, s, *rays.shape[2:])
+    acc = v[:, 0, :, 0].copy()
+    for i in range(s):
+        for j in range(s):
+            if i or j:
+                acc += v[:, i, :, j]
+    acc /= s * s
+    return acc
+
+
 def seed_for(*parts) -> int:
     return int.from_bytes(hashlib.sha256("/".join(map(str, parts)).encode()).digest()[:8], "little")
 
@@ -151,10 +168,8 @@ class SimRig:
                 self._last_rendered = (key, Ds[0], Ss[0])
             D, S = self._last_rendered[1:]
         out = combine_polarization(D, S, polarization, specular_leak=self.leaks[0], diffuse_leak=self.leaks[1])
-        s = self.supersample
-        if s > 1:  # the sensor integrates the rays of each pixel
-            h, w = out.shape[0] // s, out.shape[1] // s
-            out = out.reshape(h, s, w, s, *out.shape[2:]).mean(axis=(1, 3))
+        if self.supersample > 1:  # the sensor integrates the rays of each pixel
+            out = pixel_mean(out, self.supersample)
         return out
 
     def photograph(self, step: int, attempt: int, pattern: str, polarization: str,
