@@ -73,6 +73,11 @@ def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536, workers
     return outs
 
 
+def _seconds(t: float) -> float:
+    """A time to 4 significant figures: fixed decimals would leave a 64^2 floor one or two digits."""
+    return float(f"{t:.4g}")
+
+
 def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene_name: str = "orange") -> dict:
     cam = SimCamera(size, size)
     scene = make_scene(scene_name, cam)
@@ -117,12 +122,12 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
             "megapixels": size * size / 1e6, "input_MB": round(input_bytes / 1e6, 1),
             "output_MB": round(output_bytes / 1e6, 1), "workers": workers,
             # each side on as many threads as the other: all cores against the floor on all cores, one against one
-            "estimate_s": round(est, 4), "floor_s": round(flo_all, 4), "ratio_to_floor": round(est / flo_all, 2),
-            "estimate_1_worker_s": round(one, 4), "floor_1_worker_s": round(flo, 4),
+            "estimate_s": _seconds(est), "floor_s": _seconds(flo_all), "ratio_to_floor": round(est / flo_all, 2),
+            "estimate_1_worker_s": _seconds(one), "floor_1_worker_s": _seconds(flo),
             "ratio_1_worker": round(one / flo, 2),
             "per_repeat_ratios": [round(e / f, 2) for e, f in zip(t_est, t_floor_all)],
             "per_repeat_ratios_1_worker": [round(e / f, 2) for e, f in zip(t_one, t_floor)],
-            "numpy_s": round(statistics.median(t_numpy), 4) if t_numpy else None,
+            "numpy_s": _seconds(statistics.median(t_numpy)) if t_numpy else None,
             "numpy_over_fused": round(statistics.median(t_numpy) / est, 2) if t_numpy else None,
             "estimate_s_per_MP": round(est / (size * size / 1e6), 4),
             # inputs live before and after; the peak counts them plus outputs and temporaries
