@@ -16,13 +16,14 @@ field, so a node counts the message and carries on.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 import time
 import types
 import typing
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import msgpack
 import numpy as np
@@ -155,6 +156,8 @@ class _FieldInfo:
     type: Any
     spec: ArraySpec | None
     optional: bool
+    check: Callable[[Any, str], None] | None = None  # a scalar's type check (``_checker``)
+    where: str = ""  # where a decode error points: body.<name>
 
 
 _FIELDS: dict[type, tuple[_FieldInfo, ...]] = {}
@@ -176,7 +179,7 @@ def _fields(cls: type[Message]) -> tuple[_FieldInfo, ...]:
         elif "array_dict" in f.metadata:
             infos.append(_FieldInfo(f.name, "array_dict", tp, f.metadata["array_dict"], False))
         else:
-            infos.append(_FieldInfo(f.name, "scalar", tp, None, _is_optional(tp)))
+            infos.append(_FieldInfo(f.name, "scalar", tp, None, _is_optional(tp), _checker(tp), f"body.{f.name}"))
     _FIELDS[cls] = tuple(infos)
     return _FIELDS[cls]
 
@@ -194,54 +197,86 @@ def _type_name(tp) -> str:
 
 def check_value(value, tp, where: str) -> None:
     """Raise DecodeError unless ``value`` (as msgpack decoded it) matches ``tp``."""
+    try:
+        check = _checker(tp)
+    except TypeError as exc:
+        raise TypeError(f"{exc} at {where}") from None
+    check(value, where)
+
+
+@functools.lru_cache(maxsize=None)
+def _checker(tp) -> Callable[[Any, str], None]:
+    """The check of one field type, worked out once: every message of every node runs these, and a type's
+    introspection (``typing.get_origin``, per value) cost more than the checks themselves."""
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
-        for alt in typing.get_args(tp):
-            try:
-                check_value(value, alt, where)
-                return
-            except DecodeError:
-                continue
-        raise DecodeError(where, f"expected {_type_name(tp)}, got {type(value).__name__}")
+        alternatives = [_checker(alt) for alt in typing.get_args(tp)]
+        name = _type_name(tp)
+
+        def check_union(value, where):
+            for alt in alternatives:
+                try:
+                    alt(value, where)
+                    return
+                except DecodeError:
+                    continue
+            raise DecodeError(where, f"expected {name}, got {type(value).__name__}")
+        return check_union
     if tp is type(None):
-        if value is not None:
-            raise DecodeError(where, f"expected None, got {type(value).__name__}")
-        return
+        def check_none(value, where):
+            if value is not None:
+                raise DecodeError(where, f"expected None, got {type(value).__name__}")
+        return check_none
     if tp is Any:
-        return
+        return lambda value, where: None
     if tp in (bool, str, bytes):
-        if not isinstance(value, tp):
-            raise DecodeError(where, f"expected {tp.__name__}, got {type(value).__name__}")
-        return
+        def check_exact(value, where):
+            if not isinstance(value, tp):
+                raise DecodeError(where, f"expected {tp.__name__}, got {type(value).__name__}")
+        return check_exact
     if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise DecodeError(where, f"expected int, got {type(value).__name__}")
-        return
+        def check_int(value, where):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise DecodeError(where, f"expected int, got {type(value).__name__}")
+        return check_int
     if tp is float:
         # msgpack keeps 1.0 a float, but a sender in another language may
         # write an integral float as an int; accept ints, never bools.
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise DecodeError(where, f"expected float, got {type(value).__name__}")
-        return
+        def check_float(value, where):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise DecodeError(where, f"expected float, got {type(value).__name__}")
+        return check_float
     if tp is list or origin is list:
-        if not isinstance(value, list):
-            raise DecodeError(where, f"expected list, got {type(value).__name__}")
         args = typing.get_args(tp)
-        if args:
-            for i, item in enumerate(value):
-                check_value(item, args[0], f"{where}[{i}]")
-        return
+        item = _checker(args[0]) if args else None
+
+        def check_list(value, where):
+            if not isinstance(value, list):
+                raise DecodeError(where, f"expected list, got {type(value).__name__}")
+            if item is not None:
+                for i, v in enumerate(value):
+                    try:
+                        item(v, where)
+                    except DecodeError:
+                        item(v, f"{where}[{i}]")  # again, to say which item (built only on failure)
+        return check_list
     if tp is dict or origin is dict:
-        if not isinstance(value, dict):
-            raise DecodeError(where, f"expected map, got {type(value).__name__}")
         args = typing.get_args(tp)
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise DecodeError(where, f"map keys must be str, got {type(k).__name__}")
-            if args:
-                check_value(v, args[1], f"{where}.{k}")
-        return
-    raise TypeError(f"unsupported field type {tp!r} at {where}")
+        entry = _checker(args[1]) if args else None
+
+        def check_dict(value, where):
+            if not isinstance(value, dict):
+                raise DecodeError(where, f"expected map, got {type(value).__name__}")
+            for k, v in value.items():
+                if not isinstance(k, str):
+                    raise DecodeError(where, f"map keys must be str, got {type(k).__name__}")
+                if entry is not None:
+                    try:
+                        entry(v, where)
+                    except DecodeError:
+                        entry(v, f"{where}.{k}")
+        return check_dict
+    raise TypeError(f"unsupported field type {tp!r}")
 
 
 # ---------------------------------------------------------------- encode
@@ -289,7 +324,7 @@ def encode(topic: str, msg: Message, *, seq: int, source: str, pub_id: int,
         value = getattr(msg, f.name)
         if f.kind == "scalar":
             try:
-                check_value(value, f.type, f.name)
+                f.check(value, f.name)
             except DecodeError as exc:
                 raise EncodeError(str(exc)) from None
             body[f.name] = value
@@ -402,6 +437,11 @@ def _frame_view(frame) -> memoryview:
         raise DecodeError("frame", f"not a bytes-like frame: {type(frame).__name__}") from None
 
 
+_HEADER_CHECKS = tuple((key, _checker(tp)) for key, tp in (
+    ("schema", str), ("version", int), ("seq", int), ("capture_ns", int), ("publish_ns", int), ("source", str),
+    ("pub_id", int), ("session", str), ("body", dict), ("buffers", list)))
+
+
 def decode_header(raw) -> dict:
     """Unpack and check the header map's own keys (not the body)."""
     try:
@@ -418,10 +458,8 @@ def decode_header(raw) -> dict:
     extra = sorted(set(header) - set(HEADER_KEYS), key=str)
     if extra:
         raise DecodeError(str(extra[0]), "unknown header key")
-    for key, tp in (("schema", str), ("version", int), ("seq", int), ("capture_ns", int),
-                    ("publish_ns", int), ("source", str), ("pub_id", int), ("session", str),
-                    ("body", dict), ("buffers", list)):
-        check_value(header[key], tp, key)
+    for key, check in _HEADER_CHECKS:
+        check(header[key], key)
     if not 0 <= header["seq"] < 1 << 63:
         raise DecodeError("seq", f"must be in [0, 2**63), got {header['seq']}")
     if header["session"] and (problem := session_id_problem(header["session"])):
@@ -450,8 +488,8 @@ def decode(frames: Sequence, *, registry: str = "data") -> tuple[Message, Meta]:
     for f in infos:
         if f.kind == "scalar":
             if f.name not in body:
-                raise DecodeError(f"body.{f.name}", "missing field")
-            check_value(body[f.name], f.type, f"body.{f.name}")
+                raise DecodeError(f.where, "missing field")
+            f.check(body[f.name], f.where)
             values[f.name] = body[f.name]
         elif f.kind == "array":
             values[f.name] = None

@@ -5,8 +5,11 @@ Subscribes ``session`` (SessionStart) and ``state`` (LightState); publishes
 session, then ok or error for each state it captures for).
 
 For each light state it takes one photograph, or an exposure set (HDR:
-``exposures`` given, or ``auto_exposure``), publishes every photograph as a
-Frame (``bracket`` i of ``brackets``), then one FrameNotice. Frames of 8-bit
+``exposures`` given, or ``auto_exposure``), exposed from the moment the LEDs
+have settled: the state is announced as they latch, and the first exposure
+starts the session's ``settle_s`` after that latch. Once they are taken it
+publishes one FrameNotice (the lights move on), then every photograph as a
+Frame (``bracket`` i of ``brackets``). Frames of 8-bit
 cameras with a ``response_curve`` are linearised (float32). The first frame
 of every session is checked for linearity (``linearity.py``); the verdict,
 logged, is stamped on every frame of the session so the maps can say it.
@@ -37,6 +40,7 @@ import numpy as np
 from lightstage.messages.geometry import distortion_coefficients, flat
 from lightstage.messages.rig import RigError, load_rig
 from lightstage.messages.types import Frame, FrameNotice, LightState, SessionStart
+from lightstage.messages.wire import EncodeError
 from lightstage.nodes.runtime import NodeLogic, main
 from .backends import BACKENDS, CameraUnavailable, CaptureFailed, Shot
 from .exposure import next_exposure
@@ -66,6 +70,7 @@ class CameraNode(NodeLogic):
         self.K, self.pose = self.backend.geometry()
         self.available = False
         self.frames_sent = 0
+        self.frames_not_sent = 0
         self.failures = 0
         self.stale_states = 0
         self.session = ""  # the session prepared last
@@ -218,12 +223,12 @@ class CameraNode(NodeLogic):
             return f"step {self.delivered_step} is delivered already"
         return ""
 
-    def _shots(self, state: LightState, latch_mono: float) -> list[Shot]:
+    def _shots(self, state: LightState, settled_mono: float) -> list[Shot]:
         """The photographs of one light state: one, a fixed exposure set, or an automatic one."""
         p = self.params
         if p["exposures"]:
-            return [self._shot(state, latch_mono, float(t), i) for i, t in enumerate(p["exposures"])]
-        shots = [self._shot(state, latch_mono, None, 0)]
+            return [self._shot(state, settled_mono, float(t), i) for i, t in enumerate(p["exposures"])]
+        shots = [self._shot(state, settled_mono, None, 0)]
         while p["auto_exposure"]:
             s0 = shots[0]
             t = next_exposure([(s.exposure_s, s.image) for s in shots], black=s0.black_level, white=s0.white_level,
@@ -231,11 +236,11 @@ class CameraNode(NodeLogic):
                               ratio=p["bracket_ratio"], max_brackets=p["max_brackets"])
             if t is None:
                 break
-            shots.append(self._shot(state, latch_mono, t, len(shots)))
+            shots.append(self._shot(state, settled_mono, t, len(shots)))
         return shots
 
-    def _shot(self, state, latch_mono: float, exposure_s, bracket: int) -> Shot:
-        shot = self.backend.capture(state, latch_mono, exposure_s, bracket)
+    def _shot(self, state, settled_mono: float, exposure_s, bracket: int) -> Shot:
+        shot = self.backend.capture(state, settled_mono, exposure_s, bracket)
         if self.params["mono"] and shot.image.ndim == 3:
             dtype = shot.image.dtype
             grey = shot.image.mean(axis=2)
@@ -273,7 +278,8 @@ class CameraNode(NodeLogic):
                 raise CaptureFailed(f"the light controller's clock is known only to +-{uncertainty_ns / 1e6:.3f} ms, "
                                     f"more than the settle time {self.settle_s * 1e3:.3f} ms: a frame cannot be paired "
                                     f"with its light state")
-            shots = self._shots(state, latch_mono)
+            # the state comes as the LEDs latch: they show it settle_s later, and no exposure may start before
+            shots = self._shots(state, latch_mono + self.settle_s)
         except (CaptureFailed, CameraUnavailable) as exc:
             self.failures += 1
             if isinstance(exc, CameraUnavailable):
@@ -285,29 +291,39 @@ class CameraNode(NodeLogic):
                                                     frame_seq=-1, session=state.session, capture_ns=time.time_ns()))
             return
         linearity = self._check(shots[0], state.session)
-        seq = -1
-        for i, shot in enumerate(shots):
-            seq = self.ctx.publish("frames", Frame(
-                camera=self.ctx.name, pattern=state.pattern, polarization=state.polarization, step=state.step,
-                exposure_s=shot.exposure_s, gain=shot.gain, black_level=shot.black_level,
-                white_level=shot.white_level, bit_depth=shot.bit_depth, intrinsics=flat(self.K), pose=flat(self.pose),
-                distortion=[float(x) for x in self.params["distortion"]],
-                noise=shot.noise, radiance_scale=shot.radiance_scale, backend=self.backend.name, image=shot.image,
-                linearity=linearity, bracket=i, brackets=len(shots), session=state.session,
-                capture_ns=shot.capture_ns))
-            self.frames_sent += 1
         if state.session == self.session:
             self.delivered_step = max(self.delivered_step, state.step)
+        # The photographs are taken: say so before sending them, so that the lights move on while the frames
+        # travel (megabytes each); they follow at once on the reliable socket, which loses none.
         self.ctx.publish("notices", FrameNotice(camera=self.ctx.name, step=state.step, pattern=state.pattern,
                                                 polarization=state.polarization, status="ok", detail="",
-                                                frame_seq=seq, session=state.session, capture_ns=shots[0].capture_ns))
+                                                frame_seq=self.ctx.next_seq("frames") + len(shots) - 1,
+                                                session=state.session, capture_ns=shots[0].capture_ns))
+        for i, shot in enumerate(shots):
+            try:
+                self.ctx.publish("frames", Frame(
+                    camera=self.ctx.name, pattern=state.pattern, polarization=state.polarization, step=state.step,
+                    exposure_s=shot.exposure_s, gain=shot.gain, black_level=shot.black_level,
+                    white_level=shot.white_level, bit_depth=shot.bit_depth, intrinsics=flat(self.K),
+                    pose=flat(self.pose), distortion=[float(x) for x in self.params["distortion"]],
+                    noise=shot.noise, radiance_scale=shot.radiance_scale, backend=self.backend.name,
+                    image=shot.image, linearity=linearity, bracket=i, brackets=len(shots), session=state.session,
+                    capture_ns=shot.capture_ns))
+            except EncodeError as exc:  # a backend's photograph the wire cannot carry: counted, said, not lost silently
+                self.frames_not_sent += 1
+                self.ctx.log.error("camera.frame_not_sent", f"step {state.step} ({state.pattern}, {state.polarization}"
+                                   f"), bracket {i}: {exc}", session=state.session, step=state.step,
+                                   not_sent=self.frames_not_sent)
+                continue
+            self.frames_sent += 1
 
     def on_stop(self):
         if hasattr(self, "backend"):
             self.backend.close()
 
     def stats_extra(self):
-        return {"frames_sent": getattr(self, "frames_sent", 0), "failures": getattr(self, "failures", 0),
+        return {"frames_sent": getattr(self, "frames_sent", 0), "frames_not_sent": getattr(self, "frames_not_sent", 0),
+                "failures": getattr(self, "failures", 0),
                 "stale_states": getattr(self, "stale_states", 0),
                 "available": getattr(self, "available", False), "linearity": getattr(self, "linearity", None) or "",
                 # sim, realtime: photographs computed later than the simulated sensor would have delivered them

@@ -5,9 +5,11 @@ image sequences), ``depthai`` (Luxonis OAK, depthai v3 API) and ``pylon``
 A backend is opened once (``open``: raise :class:`CameraUnavailable` with a
 clear message if the camera is not there), prepared per session
 (``begin_session``), and asked for photographs of each light state
-(``capture(state, latch_monotonic, exposure_s)``): the first frame whose
-exposure *started* after the lights latched, at ``exposure_s`` (None: the
-configured one; an HDR set asks for several). It returns a :class:`Shot`,
+(``capture(state, settled_monotonic, exposure_s)``): the first frame whose
+exposure *started* once the lights had settled (``settled_monotonic``, on
+this host's monotonic clock: the latch plus the session's ``settle_s``; the
+state is announced at the latch, so it may arrive before), at ``exposure_s``
+(None: the configured one; an HDR set asks for several). It returns a :class:`Shot`,
 which says what its pixels are (``linearity``: ``messages.types.LINEARITY``).
 ``dark_frame`` photographs the dark stage (the lights stay off while the
 cameras prepare): the node measures the black level from it when
@@ -62,7 +64,7 @@ class CameraBackend:
         """``start`` is the SessionStart message; ``progress(stage, done, total)``, if given, hears of a long
         preparation (it runs on the node's worker thread)."""
 
-    def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
+    def capture(self, state, settled_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
         """A photograph of ``state`` (``bracket``: its index in an HDR set, for backends that seed noise)."""
         raise NotImplementedError
 
@@ -138,8 +140,9 @@ class SimBackend(CameraBackend):
         self.rig = SimRig(start.session, self.camera_name, cam, layout, start.patterns, start.bit_depth,
                           start.scene or {"name": "orange"}, sensor, truth, progress=progress)
 
-    def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
-        triggered = time.monotonic()  # the settled state reached the camera: a triggered exposure starts
+    def capture(self, state, settled_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
+        # a triggered exposure starts when the LEDs have settled, or when the state reached us if that was later
+        triggered = max(time.monotonic(), settled_monotonic)
         rig = getattr(self, "rig", None)
         if rig is None or rig.session != state.session:
             raise CaptureFailed(f"no SessionStart seen for session {state.session!r}")
@@ -198,7 +201,7 @@ class OpenCVBackend(CameraBackend):
 
     Live devices run a grab thread stamping each frame with the host clock;
     ``capture`` skips frames whose exposure started (grab time minus
-    ``frame_latency_s``) before the lights latched. Files and sequences are
+    ``frame_latency_s``) before the lights settled. Files and sequences are
     taken in order, one frame per light state.
 
     Pixel formats: OpenCV converts everything to 8-bit BGR unless asked not
@@ -276,7 +279,7 @@ class OpenCVBackend(CameraBackend):
             frame = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
         return np.ascontiguousarray(frame)
 
-    def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
+    def capture(self, state, settled_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
         import cv2
         p = self.params
         if exposure_s is not None and exposure_s != p["exposure_s"]:
@@ -302,13 +305,13 @@ class OpenCVBackend(CameraBackend):
                 while frame is None:
                     while self.frames:
                         t, f = self.frames.popleft()
-                        if f is not None and t - p["frame_latency_s"] >= latch_monotonic:
+                        if f is not None and t - p["frame_latency_s"] >= settled_monotonic:
                             frame = f
                             break
                     if frame is None:
                         left = deadline - time.monotonic()
                         if left <= 0:
-                            raise CaptureFailed(f"no frame exposed after the lights latched within "
+                            raise CaptureFailed(f"no frame exposed after the lights settled within "
                                                 f"{p['capture_timeout_s']} s")
                         self.cond.wait(left)
         img = self._convert(frame)
@@ -388,7 +391,7 @@ class DepthAIBackend(CameraBackend):
     Exposure and ISO are manual; each frame's own exposure and sensitivity go
     into the Frame. Frames are stamped at the start of exposure on the host's
     steady clock (``CameraExposureOffset.START``), so the first frame exposed
-    after the lights latched is chosen exactly; a changed exposure (an HDR
+    after the lights settled is chosen exactly; a changed exposure (an HDR
     bracket) is waited for on the frames' own metadata.
     """
 
@@ -441,7 +444,7 @@ class DepthAIBackend(CameraBackend):
         self.control.send(ctrl)
         self.exposure_s = exposure_s
 
-    def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
+    def capture(self, state, settled_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
         p = self.params
         want = p["exposure_s"] if exposure_s is None else exposure_s
         self._set_exposure(want)
@@ -456,14 +459,14 @@ class DepthAIBackend(CameraBackend):
                 time.sleep(0.002)
                 continue
             start = msg.getTimestamp(offset).total_seconds()  # host steady clock == time.monotonic()
-            if start < latch_monotonic:
-                continue  # exposed (partly) before the lights latched
+            if start < settled_monotonic:
+                continue  # exposed (partly) before the lights settled
             if abs(msg.getExposureTime().total_seconds() - want) > max(20e-6, 0.01 * want):
                 continue  # the new exposure has not reached the sensor yet
             shot = depthai_shot(msg, p, self.dai)
             shot.capture_ns = time.time_ns() - int((time.monotonic() - start) * 1e9)
             return shot
-        raise CaptureFailed(f"no OAK frame exposed at {want * 1e3:.3g} ms after the lights latched within "
+        raise CaptureFailed(f"no OAK frame exposed at {want * 1e3:.3g} ms after the lights settled within "
                             f"{p['capture_timeout_s']} s")
 
     def dark_frame(self) -> np.ndarray:
@@ -504,9 +507,10 @@ class PylonBackend(CameraBackend):
     off, but 8 bits), or a Bayer raw format (``BayerRG12`` ...; binned 2 x 2
     like the OAK's, ``raw.py``). Exposure and gain are manual (gain in dB),
     gamma is set to 1. Each light state is photographed on a trigger:
-    ``trigger: software`` (default) fires it once the state is announced;
+    ``trigger: software`` (default) fires it once the lights have settled;
     ``trigger: line1`` waits for the frame the LED driver's sync output
-    triggers on Line1 when the LEDs latch. A camera that disappears
+    triggers on Line1 when the LEDs latch, the camera delaying its exposure
+    by the session's ``settle_s`` (``TriggerDelay``). A camera that disappears
     mid-session (``RetrieveResult`` fails, the device is removed) makes the
     camera unavailable, like an unplugged OAK: the session aborts, saying why.
 
@@ -577,6 +581,22 @@ class PylonBackend(CameraBackend):
         self.bits = int("".join(ch for ch in self.format[-2:] if ch.isdigit()) or 8)
         self.gain_factor = 10 ** (self._feature("Gain", "GainAbs").Value / 20)  # dB -> the Frame's factor
 
+    def begin_session(self, start, progress=None) -> None:
+        if self.params["trigger"] != "line1":
+            return  # a software trigger waits for the settled lights itself
+        delay_us = start.settle_s * 1e6
+        feature = next((getattr(self.cam, n) for n in ("TriggerDelay", "TriggerDelayAbs")
+                        if hasattr(self.cam, n) and self.genicam.IsWritable(getattr(self.cam, n))), None)
+        if feature is None:
+            if delay_us > 0:
+                raise CaptureFailed(f"the camera cannot delay its hardware trigger (no TriggerDelay) by the "
+                                    f"session's settle time {start.settle_s * 1e3:g} ms: use trigger: software")
+            return
+        if delay_us > feature.Max:
+            raise CaptureFailed(f"the session's settle time {start.settle_s * 1e3:g} ms exceeds the camera's "
+                                f"longest trigger delay {feature.Max / 1e3:g} ms")
+        feature.Value = delay_us  # the pulse comes at the latch: the exposure starts when the LEDs have settled
+
     def image_size(self) -> tuple[int, int]:
         p, cam = self.params, getattr(self, "cam", None)
         if (p["width"] and p["height"]) or cam is None:
@@ -590,7 +610,7 @@ class PylonBackend(CameraBackend):
                 return getattr(self.cam, n)
         raise CameraUnavailable(f"the camera has none of {names}")
 
-    def capture(self, state, latch_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
+    def capture(self, state, settled_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
         from .raw import bayer_bin
         p, pylon = self.params, self.pylon
         want = p["exposure_s"] if exposure_s is None else exposure_s
@@ -601,10 +621,11 @@ class PylonBackend(CameraBackend):
                 self.exposure_s = want
             if p["trigger"] == "software":
                 self.cam.WaitForFrameTriggerReady(timeout_ms, pylon.TimeoutHandling_ThrowException)
+                time.sleep(max(0.0, settled_monotonic - time.monotonic()))
                 t_trigger = time.monotonic()
                 self.cam.ExecuteSoftwareTrigger()
             else:
-                t_trigger = latch_monotonic
+                t_trigger = settled_monotonic  # the latch's pulse, delayed on the camera by settle_s
             result = self.cam.RetrieveResult(timeout_ms, pylon.TimeoutHandling_Return)
         except self.genicam.GenericException as exc:
             if self.cam.IsCameraDeviceRemoved():
@@ -620,8 +641,8 @@ class PylonBackend(CameraBackend):
             img = np.array(result.Array)  # copy: the grab buffer goes back to pylon
         finally:
             result.Release()
-        if t_trigger < latch_monotonic:
-            raise CaptureFailed("the frame was triggered before the lights latched")
+        if t_trigger < settled_monotonic:
+            raise CaptureFailed("the frame was triggered before the lights settled")
         white = (1 << self.bits) - 1
         black = p["black_level"]
         if self.format.startswith("Bayer"):

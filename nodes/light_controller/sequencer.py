@@ -2,9 +2,9 @@
 
 One session shows every (polarization, pattern) step in order::
 
-    idle --Start--> preparing --every camera Ready--> showing --Shown--> settling
-         --settle_s--> exposing --every camera Delivered--> showing (next step) ... --last step--> idle
-                                 --error or frame_timeout_s--> showing (same step, attempt 1) or abort
+    idle --Start--> preparing --every camera Ready--> showing --Shown--> exposing
+         --every camera Delivered--> showing (next step) ... --last step--> idle
+         --error, or no frame settle_s + frame_timeout_s after the latch--> showing (same step, attempt 1) or abort
 
 * **preparing**: the SessionStart is out; the lights stay dark until every
   camera has answered it (``Ready``). A camera that takes long to prepare
@@ -13,11 +13,13 @@ One session shows every (polarization, pattern) step in order::
   the session.
 * **showing**: the device was asked to show the step (action ``Show``); its
   answer is ``Shown`` (latch time) or ``ShowFailed``.
-* **settling**: ``settle_s`` after the latch, the state is announced
-  (``PublishState``).
-* **exposing**: waiting for every camera's frame of this step, for at most
-  ``frame_timeout_s``; a camera's error or the timeout retries the step once,
-  a second failure aborts the session.
+* **exposing**: the state is announced at once (``PublishState``, stamped
+  with the latch); each camera starts its exposure ``settle_s`` after the
+  latch (it has the settle time from the SessionStart), so the state's way
+  to the cameras overlaps the settle time instead of following it. Waiting
+  for every camera's frame of this step, for at most ``settle_s +
+  frame_timeout_s`` after the latch; a camera's error or the timeout retries
+  the step once, a second failure aborts the session.
 
 Every end (complete or aborted) turns the lights off (``LightsOff``) and
 publishes a SessionEnd (``PublishEnd``); the outcome is kept for the
@@ -199,7 +201,7 @@ class _Session:
 
 
 class Sequencer:
-    """See the module docstring. ``state`` is one of idle, preparing, showing, settling, exposing."""
+    """See the module docstring. ``state`` is one of idle, preparing, showing, exposing."""
 
     def __init__(self, timing: Timing):
         self.timing = timing
@@ -299,7 +301,7 @@ class Sequencer:
             return []  # a late receipt of an earlier session
         if ev.camera not in s.cameras:
             return [self._unexpected(ev.camera)]
-        current = ev.step == s.step and self.state in ("settling", "exposing")
+        current = ev.step == s.step and self.state == "exposing"
         if (forged := self._authentic(ev, bind=current)) is not None:
             return [forged]
         if not current:
@@ -321,9 +323,10 @@ class Sequencer:
         s = self.session
         s.delivered = set()
         s.latched_ns = ev.latched_ns
-        self.state = "settling"
-        self._due = now + self.timing.settle_s
-        return []
+        self.state = "exposing"
+        self._due = now + self.timing.settle_s + self.timing.frame_timeout_s
+        pol, pattern = s.current
+        return [PublishState(s.id, s.step, len(s.steps), pattern, pol, s.attempt, s.latched_ns)]
 
     def _on_ShowFailed(self, ev: ShowFailed, now: float) -> list:
         if self.state != "showing":
@@ -366,15 +369,10 @@ class Sequencer:
                                    f"{self.timing.ready_timeout_s} s while preparing (is its node running?)")
             return self._abort(f"camera {', '.join(silent)} not ready for the session within "
                                f"{self.timing.ready_timeout_s} s (is its node running?)")
-        if self.state == "settling":
-            pol, pattern = s.current
-            self.state = "exposing"
-            self._due = now + self.timing.frame_timeout_s
-            return [PublishState(s.id, s.step, len(s.steps), pattern, pol, s.attempt, s.latched_ns)]
         if self.state == "exposing":
             missing = sorted(set(s.cameras) - s.delivered)
             return self._retry_or_abort(f"no frame from {', '.join(missing)} within "
-                                        f"{self.timing.frame_timeout_s} s")
+                                        f"{self.timing.frame_timeout_s} s of the lights settling")
         self._due = None
         return []
 

@@ -18,7 +18,8 @@ SPEC = NodeSpec(
         "rotator_port": Param("str", "", "serial port of the polarizer rotator (polarization_mode: rotator)"),
         "rotator_angles": Param("dict", {"cross": 90.0, "parallel": 0.0}, "rotator angle (deg) per state"),
         "cameras": Param("list", ["cam0"], "cameras that must deliver a frame for every step"),
-        "settle_s": Param("float", 0.0, "wait after the LEDs latched, before announcing the state", minimum=0.0),
+        "settle_s": Param("float", 0.0, "how long the LEDs take to show a latched state: the cameras expose from "
+                          "this long after the latch (the state is announced at the latch)", minimum=0.0),
         "frame_timeout_s": Param("float", 20.0, "wait this long for every camera's frame, then retry once",
                                  minimum=0.01),
         "ready_timeout_s": Param("float", 120.0, "wait this long for every camera to be ready for a session before "

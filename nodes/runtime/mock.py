@@ -63,6 +63,9 @@ class MockContext(Context):
         self.published.append((port, msg))
         return seq
 
+    def next_seq(self, port: str) -> int:
+        return self._seq.get(self.topic(port), 0)
+
     def publish_raw(self, port: str, frames: list) -> None:
         self.topic(port)  # the port must exist
         self.published.append((port, [bytes(memoryview(f).cast("B")) for f in frames]))

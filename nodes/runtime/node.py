@@ -178,6 +178,9 @@ class Context:
     log: Logger
 
     def publish(self, port: str, msg: Message) -> int: raise NotImplementedError
+    def next_seq(self, port: str) -> int:
+        """The sequence number the next message published on ``port`` will carry."""
+        raise NotImplementedError
     def publish_raw(self, port: str, frames: list) -> None: raise NotImplementedError
     def call_later(self, delay_s: float, fn: Callable[[], None]) -> Timer: raise NotImplementedError
     def call_every(self, period_s: float, fn: Callable[[], None]) -> Timer: raise NotImplementedError
@@ -290,6 +293,9 @@ class NodeRunner(Context):
         return self.publisher.publish(self.topic(port), msg, should_stop=self._give_up_sending,
                                       join_timeout_s=self.params["join_timeout_s"],
                                       on_join_timeout=self._join_timeout)
+
+    def next_seq(self, port: str) -> int:
+        return self.publisher.topics[self.topic(port)].seq
 
     def publish_raw(self, port: str, frames: list) -> None:
         """Send already-encoded frames ``[header, *buffers]`` verbatim on a port (the player)."""

@@ -13,8 +13,10 @@ def test_the_capture_benchmark_measures_a_real_graph(run_dir):
     # a step can never be shorter than the simulated hardware (the sensor sleeps until its exposure ends)
     assert r["hardware_ms"] == 115.0 and r["step_period_ms"] >= r["hardware_ms"]
     assert 0 < r["added_ms_mean"] < 50  # generous: the machine may be busy with other tests
-    parts = r["camera_side_ms"] + r["light_side_ms"] + r["state_to_first_camera_ms"] + r["settle_overshoot_ms"]
+    parts = r["camera_side_ms"] + r["light_side_ms"] + r["first_exposure_late_ms"]
     assert abs(parts + r["camera_spread_ms"] - r["added_ms_mean"]) < 0.05  # the split adds up
+    # the state is announced as the lights latch, well within the 10 ms they take to settle
+    assert 0 <= r["latch_to_state_ms"] < 10 and r["first_exposure_late_ms"] >= 0
     assert r["last_photo_to_maps_s"] is not None and 0 < r["last_photo_to_maps_s"] < 60
     # the maps timed are usable ones: the photographs are exposed as at the camera's default exposure, whatever
     # the bench's (at 0.1 s, 64 % of a 4 MP image saturated and no pixel was valid)

@@ -2,6 +2,8 @@
 
 import time
 
+import numpy as np
+
 from lightstage.messages.layouts import even_layout
 from lightstage.messages.patterns import compile_program, pattern_set
 from lightstage.messages.types import FrameNotice, LightState, SessionStart
@@ -91,6 +93,29 @@ def test_a_realtime_sim_camera_delivers_when_a_triggered_sensor_would():
     assert node.stats_extra()["late_frames"] == 0
 
 
+def test_a_camera_exposes_from_the_settle_time_after_the_latch_not_from_when_the_state_arrives():
+    """The lights announce a state as they latch; the LEDs show it settle_s later (the SessionStart says how
+    long). A triggered exposure starts then, or at once for a state that arrived later than that."""
+    ctx = MockContext(SPEC, "cam0")
+    node = CameraNode(ctx, SPEC.resolve_params({"width": 24, "height": 24, "realtime": True, "exposure_s": 0.03,
+                                                "readout_s": 0.01}))
+    node.on_start()
+    node.on_message("session", SessionStart(**{**start("s1").__dict__, "settle_s": 0.06}), None)
+    early = state("s1", 0)
+    early.capture_ns = time.time_ns() - 10_000_000  # latched 10 ms ago: settled 50 ms from now
+    node.on_message("state", early, None)
+    late = state("s1", 1)
+    late.capture_ns = time.time_ns() - 200_000_000  # it reached the camera long after the LEDs settled
+    t0 = time.monotonic()
+    node.on_message("state", late, None)
+    took_late = time.monotonic() - t0
+    first, second = ctx.of("frames")
+    # delivered at the latch + settle + exposure + readout (sleeps are never short; 0.3 s is a loaded machine's
+    # slack), and the late one exposure + readout after it arrived, not another settle time
+    assert 0.10 <= (first.capture_ns - early.capture_ns) / 1e9 < 0.4
+    assert 0.04 <= took_late < 0.04 + 0.3 and (second.capture_ns - late.capture_ns) / 1e9 >= 0.24
+
+
 def test_a_light_state_stamped_on_a_clock_less_certain_than_the_settle_time_is_not_paired():
     """A graph across hosts: the light controller's latch stamp is on another host's clock; when that clock
     is known less well than the settle time, which frame followed the latch cannot be told."""
@@ -109,3 +134,28 @@ def test_a_light_state_stamped_on_a_clock_less_certain_than_the_settle_time_is_n
     failed = [n for n in ctx.of("notices") if n.status == "error"]
     assert [n.step for n in failed] == [1] and "known only to +-9.000 ms, more than the settle time 5.000 ms" in \
         failed[0].detail
+
+
+def test_a_photograph_the_wire_cannot_carry_is_counted_and_said_and_the_next_goes_out():
+    """The notice goes out before the frames (the lights move on while they travel): a frame that then cannot be
+    encoded is not lost silently; the separator's end of session also names it as never arrived."""
+    ctx = MockContext(SPEC, "cam0")
+    node = CameraNode(ctx, SPEC.resolve_params({"width": 24, "height": 24}))
+    node.on_start()
+    node.on_message("session", start("s1"), None)
+    capture = node.backend.capture
+
+    def float64_photograph(*args, **kwargs):
+        shot = capture(*args, **kwargs)
+        shot.image = shot.image.astype(np.float64)  # not a wire dtype
+        return shot
+
+    node.backend.capture = float64_photograph
+    node.on_message("state", state("s1", 0), None)
+    node.backend.capture = capture
+    node.on_message("state", state("s1", 1), None)
+    assert [f.step for f in ctx.of("frames")] == [1]
+    assert [(n.step, n.status) for n in ctx.of("notices")] == [(FrameNotice.READY, "ok"), (0, "ok"), (1, "ok")]
+    (err,) = [log for log in ctx.logs if log["event"] == "camera.frame_not_sent"]
+    assert "step 0 (" in err["text"] and "image: dtype <f8 not allowed" in err["text"], err["text"]
+    assert node.stats_extra()["frames_not_sent"] == 1 and node.stats_extra()["frames_sent"] == 1

@@ -72,14 +72,14 @@ def test_raw_frames_become_exact_linear_binned_images(bits):
     assert np.array_equal(mono.image, mosaic) and mono.black_level == 64.0
 
 
-def test_capture_takes_the_first_frame_exposed_after_the_latch_at_the_asked_exposure():
+def test_capture_takes_the_first_frame_exposed_after_the_lights_settled_at_the_asked_exposure():
     mosaic = np.full((4, 8), 300, np.uint16)
     now = time.monotonic()
-    frames = [imgframe(mosaic, 10, start_s=now - 0.05, exposure_s=0.01),          # began before the latch
+    frames = [imgframe(mosaic, 10, start_s=now - 0.05, exposure_s=0.01),          # began before the lights settled
               imgframe(mosaic + 1, 10, start_s=now + 0.01, exposure_s=0.01),      # the old exposure, after it
               imgframe(mosaic + 2, 10, start_s=now + 0.02, exposure_s=0.005)]     # the bracket asked for
     b = backend(frames, exposure_s=0.01)
-    shot = b.capture(State(), latch_monotonic=now, exposure_s=0.005)
+    shot = b.capture(State(), settled_monotonic=now, exposure_s=0.005)
     assert shot.image[0, 0, 0] == 2 * 302 and len(b.control.sent) == 1  # one control: the new exposure
-    with pytest.raises(CaptureFailed, match="no OAK frame exposed at 10 ms after the lights latched"):
-        b.capture(State(), latch_monotonic=now)  # back to the configured 10 ms: the queue is empty
+    with pytest.raises(CaptureFailed, match="no OAK frame exposed at 10 ms after the lights settled"):
+        b.capture(State(), settled_monotonic=now)  # back to the configured 10 ms: the queue is empty

@@ -109,3 +109,49 @@ def test_no_camera_says_so_fast(launch, tmp_path):
     client = la.wait_ready(60)
     res = capture(client, maps=False, timeout_s=60)
     assert res["status"] == "aborted" and "no Basler/GenICam camera found" in res["reason"], res
+
+
+TRIGGERS = """\
+import json, sys, time
+from types import SimpleNamespace
+from lightstage.nodes.camera.backends import CaptureFailed, PylonBackend
+from lightstage.nodes.camera.spec import SPEC
+
+def backend(trigger):
+    b = PylonBackend(SPEC.resolve_params({"backend": "pylon", "trigger": trigger, "pixel_format": "Mono12",
+                                          "width": 64, "height": 48, "exposure_s": 0.001}))
+    b.open()
+    return b
+
+out = {}
+hw = backend("line1")
+hw.begin_session(SimpleNamespace(settle_s=0.004))
+out["delay_us"] = hw.cam.TriggerDelay.Value
+try:
+    hw.begin_session(SimpleNamespace(settle_s=1.0))
+except CaptureFailed as exc:
+    out["too_long"] = str(exc)
+hw.close()
+sw = backend("software")
+settled = time.monotonic() + 0.15
+sw.capture(None, settled)
+out["returned_after_settled_s"] = time.monotonic() - settled
+sw.close()
+print(json.dumps(out))
+"""
+
+
+def test_a_hardware_trigger_is_delayed_by_the_settle_time_and_a_software_one_waits_for_it():
+    """The state comes at the latch: a Line1 pulse (the LED driver's, at the latch) must expose the settle time
+    later, on the camera (TriggerDelay); a software trigger is fired once the lights have settled."""
+    import json
+    import subprocess
+    import sys
+    env = {**os.environ, "PYLON_CAMEMU": "1"}  # pylon reads it when its transport layer starts: a fresh process
+    run = subprocess.run([sys.executable, "-c", TRIGGERS], env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["delay_us"] == pytest.approx(4000.0)
+    # the emulated camera delays by at most 10 ms (a real Basler by up to 1 s)
+    assert "settle time 1000 ms exceeds the camera's longest trigger delay 10 ms" in out["too_long"]
+    assert out["returned_after_settled_s"] >= 0.0  # the emulated frame comes within ms of its trigger

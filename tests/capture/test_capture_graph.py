@@ -142,8 +142,8 @@ def test_auto_start_at_launch(launch, tmp_path):
     assert list(out.glob("*/cam0/maps.json")), la.output[-2000:]
 
 
-def test_opencv_live_source_skips_frames_exposed_before_the_latch():
-    """The grab thread's frames carry host times; capture takes the first exposed after the latch."""
+def test_opencv_live_source_skips_frames_exposed_before_the_lights_settled():
+    """The grab thread's frames carry host times; capture takes the first exposed after the lights settled."""
     import threading
     from collections import deque
     from lightstage.nodes.camera.backends import OpenCVBackend
@@ -152,13 +152,13 @@ def test_opencv_live_source_skips_frames_exposed_before_the_latch():
     cam = OpenCVBackend(SPEC.resolve_params({"backend": "opencv", "frame_latency_s": 0.03}))
     cam.kind, cam.live = "index", True
     cam.frames, cam.cond = deque(maxlen=8), threading.Condition()
-    latch = 100.0
+    settled = 100.0  # the latch plus the session's settle time
     for t, value in ((99.95, 1), (100.02, 2), (100.04, 3), (100.09, 4)):  # grab times
         cam.frames.append((t, np.full((4, 4, 3), value, np.uint8)))
     state = LightState(step=0, steps_total=1, pattern="full", polarization="cross", bit_depth=16, attempt=0,
                        levels=np.zeros(3, np.uint16))
-    shot = cam.capture(state, latch)
-    # exposure start = grab time - 0.03: 99.92 and 99.99 began before the latch, 100.01 after
+    shot = cam.capture(state, settled)
+    # exposure start = grab time - 0.03: 99.92 and 99.99 began before the lights settled, 100.01 after
     assert shot.image[0, 0, 0] == 3 and shot.bit_depth == 8
 
 

@@ -46,13 +46,10 @@ PREFIXES = {
     "idle": [],
     "preparing": [sq.Start("s1", STEPS, CAMS)],
     "preparing_one_ready": [sq.Start("s1", STEPS, CAMS), READY[0]],
-    "settling": [sq.Start("s1", STEPS, CAMS), *READY],
-    "exposing": [sq.Start("s1", STEPS, CAMS), *READY, ("wait", "deadline")],
-    "exposing_one_delivered": [sq.Start("s1", STEPS, CAMS), *READY, ("wait", "deadline"), DELIVER0[0]],
-    "exposing_retry": [sq.Start("s1", STEPS, CAMS), *READY, ("wait", "deadline"), ("wait", "deadline"),
-                       ("wait", "deadline")],
-    "exposing_last_step": [sq.Start("s1", STEPS, CAMS), *READY, ("wait", "deadline"), *DELIVER0,
-                           ("wait", "deadline")],
+    "exposing": [sq.Start("s1", STEPS, CAMS), *READY],  # announced as the LEDs latch
+    "exposing_one_delivered": [sq.Start("s1", STEPS, CAMS), *READY, DELIVER0[0]],
+    "exposing_retry": [sq.Start("s1", STEPS, CAMS), *READY, ("wait", "deadline")],
+    "exposing_last_step": [sq.Start("s1", STEPS, CAMS), *READY, *DELIVER0],
 }
 
 
@@ -64,7 +61,7 @@ def reach(name):
 
 def test_prefixes_reach_the_states_they_name():
     expect = {"idle": ("idle", None), "preparing": ("preparing", 0), "preparing_one_ready": ("preparing", 0),
-              "settling": ("settling", 0), "exposing": ("exposing", 0), "exposing_one_delivered": ("exposing", 0),
+              "exposing": ("exposing", 0), "exposing_one_delivered": ("exposing", 0),
               "exposing_retry": ("exposing", 0), "exposing_last_step": ("exposing", 1)}
     for name, (state, step) in expect.items():
         m, _ = reach(name)
@@ -135,12 +132,8 @@ TABLE = {
     ("preparing_one_ready", "preparing_cam1"): ("preparing", ["Log"], None),
     ("preparing", "tick_due"): ("idle", ABORT, "camera cam0, cam1 not ready for the session within 10.0 s"),
     ("preparing_one_ready", "tick_due"): ("idle", ABORT, "camera cam1 not ready for the session within 10.0 s"),
-    ("showing", "shown"): ("settling", [], None),
+    ("showing", "shown"): ("exposing", ["PublishState"], None),
     ("showing", "show_failed"): ("idle", ABORT, "light device failed at step 0 (full, cross): port vanished"),
-    ("settling", "tick_due"): ("exposing", ["PublishState"], None),
-    ("settling", "delivered_cam0"): ("settling", [], None),  # a frame of an earlier attempt of this step counts
-    ("settling", "delivered_cam1"): ("settling", [], None),
-    ("settling", "delivered_error"): ("showing", ["Log", "Log", "Show"], None),
     ("exposing", "delivered_cam0"): ("exposing", [], None),
     ("exposing", "delivered_cam1"): ("exposing", [], None),
     ("exposing_one_delivered", "delivered_cam0"): ("exposing", [], None),  # counted once
@@ -154,7 +147,7 @@ TABLE = {
     ("exposing", "tick_due"): ("showing", ["Log", "Show"], None),
     ("exposing_one_delivered", "tick_due"): ("showing", ["Log", "Show"], None),
     ("exposing_retry", "tick_due"): ("idle", ABORT, "step 0 (full, cross) failed twice: no frame from cam0, cam1 "
-                                                    "within 2.0 s"),
+                                                    "within 2.0 s of the lights settling"),
     ("exposing_last_step", "tick_due"): ("showing", ["Log", "Show"], None),
     ("exposing_last_step", "delivered_last_cam1"): ("exposing", [], None),
     **{(s, e): (base(s), ["Log"], None) for s in STATES if s != "idle"
@@ -241,8 +234,8 @@ def test_a_camera_that_keeps_saying_it_prepares_is_waited_for_and_a_silent_one_i
 
 def test_a_complete_session_end_to_end():
     m = new()
-    acts, now = feed(m, [sq.Start("s1", STEPS, CAMS), *READY, ("wait", "deadline"), *DELIVER0,
-                         ("wait", "deadline"), sq.Delivered("s1", "cam0", 1, True), sq.Delivered("s1", "cam1", 1, True)])
+    acts, now = feed(m, [sq.Start("s1", STEPS, CAMS), *READY, *DELIVER0,
+                         sq.Delivered("s1", "cam0", 1, True), sq.Delivered("s1", "cam1", 1, True)])
     states = [a for a in acts if isinstance(a, sq.PublishState)]
     assert [(s.step, s.pattern, s.polarization, s.latched_ns) for s in states] == [(0, "full", "cross", 123),
                                                                                  (1, "full", "parallel", 123)]
@@ -251,6 +244,19 @@ def test_a_complete_session_end_to_end():
         ("complete", 2, 4, 4, 0)
     assert m.state == "idle" and m.result("s1")["status"] == "complete"
     assert [type(a).__name__ for a in acts[-3:]] == ["LightsOff", "Log", "PublishEnd"]
+
+
+def test_the_state_is_announced_at_the_latch_and_the_frames_awaited_past_the_settle_time():
+    """The cameras expose from settle_s after the latch (they know it from the SessionStart): the state goes out
+    at once, so its way to them overlaps the settle time; the frame timeout counts from the settled lights."""
+    m = new()  # settle 0.5 s, frame timeout 2 s
+    feed(m, [sq.Start("s1", STEPS, CAMS), *READY[:1]], now=0.0)
+    (show,) = m.handle(READY[1], 3.0)
+    (state,) = m.handle(sq.Shown(latched_ns=7_000), 3.0)
+    assert isinstance(show, sq.Show) and isinstance(state, sq.PublishState) and state.latched_ns == 7_000
+    assert m.state == "exposing" and m.deadline() == 3.0 + 0.5 + 2.0
+    assert m.handle(Tick(), 5.49) == [] and m.state == "exposing"
+    assert [type(a).__name__ for a in m.handle(Tick(), 5.5)] == ["Log", "Show"]
 
 
 def test_a_rerun_is_linked_to_the_session_it_repeats_and_happens_once():
@@ -270,7 +276,7 @@ def test_ready_timeout_zero_shows_at_once_and_late_answers_are_ignored():
     acts = m.handle(sq.Start("s1", STEPS, CAMS), 0.0)
     assert [type(a).__name__ for a in acts] == ["PublishStart", "Log", "Show"]
     m.handle(sq.Shown(1), 0.0)
-    assert m.handle(sq.Ready("s1", "cam0", False, "late"), 0.0) == [] and m.state == "settling"
+    assert m.handle(sq.Ready("s1", "cam0", False, "late"), 0.0) == [] and m.state == "exposing"
 
 
 def test_results_are_bounded_and_the_running_session_reports_itself():

@@ -147,3 +147,23 @@ def test_fuzz_mutated_messages_raise_decode_error_only(mutation, seed):
 def test_fuzz_random_frames_raise_decode_error_only(frames):
     with pytest.raises(DecodeError):
         decode(frames)
+
+
+def test_a_type_error_deep_in_a_field_names_its_place():
+    """The checks are worked out once per type; an error still says which item or entry broke it."""
+    from typing import Any, Optional
+    from lightstage.messages.wire import DecodeError, check_value
+    check_value([1.0, 2, 3.5], list[float], "body.pose")
+    check_value({"a": [1, 2], "b": []}, dict[str, list[int]], "body.m")
+    check_value(None, Optional[list[int]], "body.o")
+    check_value({"x": object()}, dict[str, Any], "body.any")
+    cases = [([1.0, "2", 3.0], list[float], "body.pose", "body.pose[1]", "expected float, got str"),
+             ([1, True], list[int], "body.steps", "body.steps[1]", "expected int, got bool"),
+             ({"a": [1, 2], "b": [3, 2.5]}, dict[str, list[int]], "body.m", "body.m.b[1]", "expected int, got float"),
+             ({1: 2}, dict[str, int], "body.m", "body.m", "map keys must be str"),
+             ("x", Optional[list[int]], "body.o", "body.o", "got str"),
+             ((1, 2), list[int], "body.t", "body.t", "expected list, got tuple")]
+    for value, tp, place, field, text in cases:
+        with pytest.raises(DecodeError) as info:
+            check_value(value, tp, place)
+        assert info.value.field == field and text in info.value.reason, (field, info.value.field, info.value.reason)

@@ -13,11 +13,12 @@ table is built), then measures ``--sessions`` sessions from the outside, through
 and when the frame was out) and ``roughness/log`` (when each camera's maps were on disk).
 
 Per step, the hardware's own time is ``settle_s + exposure_s + readout_s``; the step period is the time
-between two latches; what the software adds is the difference, split into the settle timer's overshoot
-(latch -> state announced, beyond settle_s), the state's way to the first camera (announced -> its
-exposure starts), the spread between the cameras' photographs, the camera side (last photograph taken ->
+between two latches; what the software adds is the difference, split into the first camera's start
+(how long after the lights settled, latch + settle_s, its exposure began: the lights announce the state as
+they latch, so its way to the cameras overlaps the settle time and counts only where it is longer, plus the
+camera's wake-up), the spread between the cameras' photographs, the camera side (last photograph taken ->
 its frame published) and the light side (frame out -> next pattern latched: the notice, the
-sequencer, the LED command). Also: drops on every subscription (reliable and latest), frames the
+sequencer, the LED command). Beside them, not part of the sum: the state's way out (latch -> announced). Also: drops on every subscription (reliable and latest), frames the
 simulator computed later than its sensor would have delivered them (``late_frames``: then the numbers
 include simulation time, and say so), and the time from the last photograph to the last camera's maps on
 disk with the lowest valid fraction among the cameras' maps (``--no-maps``: no roughness node). Beside them, in the same run, the machine's floor: a small message
@@ -141,9 +142,10 @@ def measure_session(items: list, session: str, cameras: int, settle_s: float, se
                            "(the watch's lossy subscriptions missed some: rerun)")
     hardware_s = settle_s + sensor_s
     period = np.diff([latch[k] for k in steps]) / 1e9
-    # a camera's exposure starts when the state reaches it: its photograph is taken sensor_s later
-    settle_late = np.array([announced[k] - latch[k] for k in steps[:-1]]) / 1e9 - settle_s
-    to_camera = np.array([min(shot[k]) - announced[k] for k in steps[:-1]]) / 1e9 - sensor_s
+    # a camera's exposure starts when the lights have settled (or the state reached it, if later): its
+    # photograph is taken sensor_s after that
+    state_out = np.array([announced[k] - latch[k] for k in steps[:-1]]) / 1e9
+    first_late = np.array([min(shot[k]) - latch[k] for k in steps[:-1]]) / 1e9 - settle_s - sensor_s
     spread = np.array([max(shot[k]) - min(shot[k]) for k in steps[:-1]]) / 1e9
     camera_side = np.array([max(out[k]) - max(shot[k]) for k in steps[:-1]]) / 1e9
     light_side = np.array([latch[k1] - max(out[k]) for k, k1 in zip(steps[:-1], steps[1:])]) / 1e9
@@ -157,8 +159,8 @@ def measure_session(items: list, session: str, cameras: int, settle_s: float, se
             "added_ms_max": round(1e3 * float(np.max(added)), 2),
             "camera_side_ms": round(1e3 * float(np.mean(camera_side)), 2),
             "light_side_ms": round(1e3 * float(np.mean(light_side)), 2),
-            "settle_overshoot_ms": round(1e3 * float(np.mean(settle_late)), 2),
-            "state_to_first_camera_ms": round(1e3 * float(np.mean(to_camera)), 2),
+            "first_exposure_late_ms": round(1e3 * float(np.mean(first_late)), 2),
+            "latch_to_state_ms": round(1e3 * float(np.mean(state_out)), 2),
             "camera_spread_ms": round(1e3 * float(np.mean(spread)), 2),
             # what the maps are worth: a bench of saturated photographs would time maps nobody can use
             "maps_valid_fraction": min((float(m.fields.get("valid_fraction", -1.0)) for m in written), default=None),
@@ -318,8 +320,9 @@ def main(argv=None) -> None:
         r["added_over_floor"] = round(r["added_ms_mean"] / floor, 2)
         runs.append(r)
         print(f"{n} camera(s) at {args.resolution}^2{'' if r['maps'] else ' (no maps)'}: {r['patterns_per_s']} patterns/s, step {r['step_period_ms']} ms "
-              f"for {r['hardware_ms']} ms of hardware: +{r['added_ms_mean']} ms (p95 {r['added_ms_p95']}, camera "
-              f"side {r['camera_side_ms']}); last photograph -> maps {r['last_photo_to_maps_s']} s (valid "
+              f"for {r['hardware_ms']} ms of hardware: +{r['added_ms_mean']} ms (p95 {r['added_ms_p95']}; first "
+              f"exposure late {r['first_exposure_late_ms']}, spread {r['camera_spread_ms']}, camera side "
+              f"{r['camera_side_ms']}, light side {r['light_side_ms']}); last photograph -> maps {r['last_photo_to_maps_s']} s (valid "
               f"{r['maps_valid_fraction']}); drops "
               f"{r['drops']}; late simulated frames {r['late_frames']}", file=sys.stderr)
     print(json.dumps({"benchmark": "capture", "runs": runs, "floor_ms": floor, "target_added_ms_per_step": TARGET_MS,
