@@ -159,6 +159,8 @@ class SimBackend(CameraBackend):
                 self.late_frames = getattr(self, "late_frames", 0) + 1  # computing took longer than the sensor
             else:
                 time.sleep(-late)
+        else:  # no time for the exposure, but the lights take theirs: not photographed before they settled
+            time.sleep(max(0.0, settled_monotonic - time.monotonic()))
         return Shot(img, exposure, s.gain, s.black_level, s.white_level, s.bit_depth, time.time_ns(), s.noise_model(),
                     s.radiance_scale)
 

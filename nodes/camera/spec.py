@@ -42,7 +42,8 @@ SPEC = NodeSpec(
         "truth": Param("str", "", "sim: a rig file saying what the simulated world really is (LED positions, gains, "
                        "dead LEDs, this camera's lens and pose, polarizer leaks) where the rig's belief differs"),
         "realtime": Param("bool", False, "sim: deliver a photograph when a triggered camera would (the lights' latch + "
-                          "the exposure + readout_s), not as soon as it is computed (capture benchmarks)"),
+                          "their settle time + the exposure + readout_s), not as soon as it is computed (capture "
+                          "benchmarks; otherwise only the settle time is waited for)"),
         "readout_s": Param("float", 0.0, "sim, realtime: sensor readout after the exposure", minimum=0.0),
         "supersample": Param("int", 1, "sim: rays per pixel along each axis (sub-pixel calibration targets)",
                              minimum=1, maximum=8),

@@ -115,6 +115,15 @@ def test_a_camera_exposes_from_the_settle_time_after_the_latch_not_from_when_the
     assert 0.10 <= (first.capture_ns - early.capture_ns) / 1e9 < 0.4
     assert 0.04 <= took_late < 0.04 + 0.3 and (second.capture_ns - late.capture_ns) / 1e9 >= 0.24
 
+    # not realtime the exposure takes no time, but the settle time still passes before the photograph
+    ctx = MockContext(SPEC, "cam0")
+    node = CameraNode(ctx, SPEC.resolve_params({"width": 24, "height": 24}))
+    node.on_start()
+    node.on_message("session", SessionStart(**{**start("s1").__dict__, "settle_s": 0.06}), None)
+    now = state("s1", 0)
+    node.on_message("state", now, None)
+    assert 0.06 <= (ctx.of("frames")[0].capture_ns - now.capture_ns) / 1e9 < 0.06 + 0.3
+
 
 def test_a_light_state_stamped_on_a_clock_less_certain_than_the_settle_time_is_not_paired():
     """A graph across hosts: the light controller's latch stamp is on another host's clock; when that clock
