@@ -52,6 +52,14 @@ from .spec import SPEC
 PREPARING_NOTICE_S = 2.0
 
 
+#: How long a step's frames wait after its notice for the next state (the lights have moved on: they are sent
+#: then, and travel while the LEDs settle); the session's last step waits this long. Sent at once, 16 MB moving
+#: through two processes' I/O threads took the CPUs the notice needed on its way to the lights (that way took
+#: ~0.7 ms longer on 2 cores). Longer than the state takes to come back (~2 ms), so that the node loop's last
+#: millisecond before a timer, which it spins to be on time, rarely falls on that way.
+FRAMES_AFTER_NOTICE_S = 0.005
+
+
 class CameraNode(NodeLogic):
     def on_start(self):
         self.error = ""
@@ -71,6 +79,8 @@ class CameraNode(NodeLogic):
         self.available = False
         self.frames_sent = 0
         self.frames_not_sent = 0
+        self.unsent: deque = deque()  # (state, shots, linearity) whose notice is out, their frames not yet
+        self.send_timer = None
         self.failures = 0
         self.stale_states = 0
         self.session = ""  # the session prepared last
@@ -135,6 +145,7 @@ class CameraNode(NodeLogic):
         self.ctx.log.log(level, "camera.native", text, library=source)
 
     def on_message(self, port, msg, meta):
+        self._send_frames()  # the lights have moved on (a state) or something else comes first: frames go out now
         if isinstance(msg, SessionStart):
             if not self.available:
                 self._open()
@@ -293,12 +304,26 @@ class CameraNode(NodeLogic):
         linearity = self._check(shots[0], state.session)
         if state.session == self.session:
             self.delivered_step = max(self.delivered_step, state.step)
-        # The photographs are taken: say so before sending them, so that the lights move on while the frames
-        # travel (megabytes each); they follow at once on the reliable socket, which loses none.
+        # The photographs are taken: say so first, so that the lights move on, then send them (megabytes each)
+        # once the next state has come or FRAMES_AFTER_NOTICE_S passed, while the LEDs settle.
         self.ctx.publish("notices", FrameNotice(camera=self.ctx.name, step=state.step, pattern=state.pattern,
                                                 polarization=state.polarization, status="ok", detail="",
                                                 frame_seq=self.ctx.next_seq("frames") + len(shots) - 1,
                                                 session=state.session, capture_ns=shots[0].capture_ns))
+        self.unsent.append((state, shots, linearity))
+        if self.send_timer is None:
+            self.send_timer = self.ctx.call_later(FRAMES_AFTER_NOTICE_S, self._send_frames)
+
+    def _send_frames(self) -> None:
+        """Publish the frames of the steps whose notices are out, in order (the reliable socket loses none)."""
+        if self.send_timer is not None:
+            self.send_timer.cancel()
+            self.send_timer = None
+        while self.unsent:
+            state, shots, linearity = self.unsent.popleft()
+            self._publish_frames(state, shots, linearity)
+
+    def _publish_frames(self, state: LightState, shots: list[Shot], linearity: str) -> None:
         for i, shot in enumerate(shots):
             try:
                 self.ctx.publish("frames", Frame(
@@ -318,6 +343,7 @@ class CameraNode(NodeLogic):
             self.frames_sent += 1
 
     def on_stop(self):
+        self._send_frames()
         if hasattr(self, "backend"):
             self.backend.close()
 

@@ -28,6 +28,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+SPIN_S = 0.0005  # the last stretch of a wait for a trigger, spun rather than slept
+
+
+def sleep_until(deadline: float) -> None:
+    """Wait until ``time.monotonic()`` reaches ``deadline``, the last :data:`SPIN_S` spinning: a sleeping thread
+    wakes 0.1-0.3 ms late on a busy machine, and a trigger fired that late is time every step loses."""
+    left = deadline - time.monotonic()
+    if left > SPIN_S:
+        time.sleep(left - SPIN_S)
+    while time.monotonic() < deadline:
+        pass
+
+
 class CameraUnavailable(RuntimeError):
     """The camera cannot be opened or has gone away (message says which and why)."""
 
@@ -154,13 +167,12 @@ class SimBackend(CameraBackend):
             # a triggered sensor: this bracket's exposure follows the previous ones, then the readout
             self._exposed_until = max(triggered, getattr(self, "_exposed_until", 0.0)) + exposure
             ready = self._exposed_until + self.params.get("readout_s", 0.0)
-            late = time.monotonic() - ready
-            if late > 0:
+            if time.monotonic() > ready:
                 self.late_frames = getattr(self, "late_frames", 0) + 1  # computing took longer than the sensor
             else:
-                time.sleep(-late)
+                sleep_until(ready)
         else:  # no time for the exposure, but the lights take theirs: not photographed before they settled
-            time.sleep(max(0.0, settled_monotonic - time.monotonic()))
+            sleep_until(settled_monotonic)
         return Shot(img, exposure, s.gain, s.black_level, s.white_level, s.bit_depth, time.time_ns(), s.noise_model(),
                     s.radiance_scale)
 
@@ -623,7 +635,7 @@ class PylonBackend(CameraBackend):
                 self.exposure_s = want
             if p["trigger"] == "software":
                 self.cam.WaitForFrameTriggerReady(timeout_ms, pylon.TimeoutHandling_ThrowException)
-                time.sleep(max(0.0, settled_monotonic - time.monotonic()))
+                sleep_until(settled_monotonic)
                 t_trigger = time.monotonic()
                 self.cam.ExecuteSoftwareTrigger()
             else:

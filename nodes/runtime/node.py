@@ -588,6 +588,8 @@ class NodeRunner(Context):
                 self.stop("launcher died")
                 break
             timeout_ms = 200
+            while self._timers and self._timers[0][2].cancelled:
+                heapq.heappop(self._timers)  # else the loop would wake, even spin, for a timer that will not run
             if self._timers:
                 # poll counts whole milliseconds: wake at or before the deadline, then poll without
                 # waiting for the rest of it (a settle time is then kept to ~0.1 ms, not up to 1 ms late)

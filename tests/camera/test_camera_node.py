@@ -7,13 +7,20 @@ import numpy as np
 from lightstage.messages.layouts import even_layout
 from lightstage.messages.patterns import compile_program, pattern_set
 from lightstage.messages.types import FrameNotice, LightState, SessionStart
-from lightstage.nodes.camera.__main__ import CameraNode
+from lightstage.nodes.camera.__main__ import FRAMES_AFTER_NOTICE_S, CameraNode
 from lightstage.nodes.camera.spec import SPEC
 from lightstage.nodes.runtime import MockContext
 
 LAYOUT = even_layout()
 PATTERNS = pattern_set("isotropic")
 PROGRAM = compile_program(LAYOUT, PATTERNS)
+
+
+def sent_frames(ctx):
+    """The frames published so far: a step's go out FRAMES_AFTER_NOTICE_S after its notice (or with the next
+    message), so the mock clock is moved past that first."""
+    ctx.advance(FRAMES_AFTER_NOTICE_S)
+    return ctx.of("frames")
 
 
 def start(session):
@@ -39,7 +46,7 @@ def test_states_the_lights_have_left_are_skipped_not_photographed():
     node.on_message("state", state("s1", 0, attempt=0), None)
     node.on_message("state", state("s1", 0, attempt=1), None)
     node.on_message("state", state("s1", 1), None)
-    frames = ctx.of("frames")
+    frames = sent_frames(ctx)
     assert [(f.session, f.step) for f in frames] == [("s1", 0), ("s1", 1)]
     notices = ctx.of("notices")
     assert [(n.step, n.status) for n in notices] == [(FrameNotice.READY, "ok"), (0, "ok"), (1, "ok")]
@@ -49,7 +56,7 @@ def test_states_the_lights_have_left_are_skipped_not_photographed():
     node.on_message("session", start("s2"), None)
     node.on_message("state", state("s1", 2), None)
     node.on_message("state", state("s2", 0), None)
-    assert [(f.session, f.step) for f in ctx.of("frames")] == [("s1", 0), ("s1", 1), ("s2", 0)]
+    assert [(f.session, f.step) for f in sent_frames(ctx)] == [("s1", 0), ("s1", 1), ("s2", 0)]
     assert any("a later session (s2) has started" in log["text"] for log in ctx.logs)
     assert node.stats_extra()["stale_states"] == 2
 
@@ -64,7 +71,7 @@ def test_a_retry_after_a_failed_capture_is_photographed():
     node.available = True  # ... the camera is back for the retry
     node.on_message("state", state("s1", 0, attempt=1), None)
     assert [(n.step, n.status) for n in ctx.of("notices")] == [(FrameNotice.READY, "ok"), (0, "error"), (0, "ok")]
-    assert [f.step for f in ctx.of("frames")] == [0] and node.stale_states == 0
+    assert [f.step for f in sent_frames(ctx)] == [0] and node.stale_states == 0
 
 
 def test_the_camera_answers_each_session_start_ready_or_not_and_why():
@@ -89,7 +96,7 @@ def test_a_realtime_sim_camera_delivers_when_a_triggered_sensor_would():
     # two brackets exposed one after the other (0.08 + 0.04 s), then the readout (0.02 s); computing a
     # 24 x 24 photograph takes far less, so no frame was late
     assert 0.14 <= took < 0.5, took
-    assert [f.exposure_s for f in ctx.of("frames")] == [0.08, 0.04]
+    assert [f.exposure_s for f in sent_frames(ctx)] == [0.08, 0.04]
     assert node.stats_extra()["late_frames"] == 0
 
 
@@ -109,7 +116,7 @@ def test_a_camera_exposes_from_the_settle_time_after_the_latch_not_from_when_the
     t0 = time.monotonic()
     node.on_message("state", late, None)
     took_late = time.monotonic() - t0
-    first, second = ctx.of("frames")
+    first, second = sent_frames(ctx)
     # delivered at the latch + settle + exposure + readout (sleeps are never short; 0.3 s is a loaded machine's
     # slack), and the late one exposure + readout after it arrived, not another settle time
     assert 0.10 <= (first.capture_ns - early.capture_ns) / 1e9 < 0.4
@@ -122,7 +129,7 @@ def test_a_camera_exposes_from_the_settle_time_after_the_latch_not_from_when_the
     node.on_message("session", SessionStart(**{**start("s1").__dict__, "settle_s": 0.06}), None)
     now = state("s1", 0)
     node.on_message("state", now, None)
-    assert 0.06 <= (ctx.of("frames")[0].capture_ns - now.capture_ns) / 1e9 < 0.06 + 0.3
+    assert 0.06 <= (sent_frames(ctx)[0].capture_ns - now.capture_ns) / 1e9 < 0.06 + 0.3
 
 
 def test_a_light_state_stamped_on_a_clock_less_certain_than_the_settle_time_is_not_paired():
@@ -139,7 +146,7 @@ def test_a_light_state_stamped_on_a_clock_less_certain_than_the_settle_time_is_n
     node.on_message("state", state("s1", 0), lights)
     ctx.clock = lambda source: (250_000, 9_000_000)  # +-9 ms > 5 ms
     node.on_message("state", state("s1", 1), lights)
-    assert [f.step for f in ctx.of("frames")] == [0]
+    assert [f.step for f in sent_frames(ctx)] == [0]
     failed = [n for n in ctx.of("notices") if n.status == "error"]
     assert [n.step for n in failed] == [1] and "known only to +-9.000 ms, more than the settle time 5.000 ms" in \
         failed[0].detail
@@ -163,8 +170,31 @@ def test_a_photograph_the_wire_cannot_carry_is_counted_and_said_and_the_next_goe
     node.on_message("state", state("s1", 0), None)
     node.backend.capture = capture
     node.on_message("state", state("s1", 1), None)
-    assert [f.step for f in ctx.of("frames")] == [1]
+    assert [f.step for f in sent_frames(ctx)] == [1]
     assert [(n.step, n.status) for n in ctx.of("notices")] == [(FrameNotice.READY, "ok"), (0, "ok"), (1, "ok")]
     (err,) = [log for log in ctx.logs if log["event"] == "camera.frame_not_sent"]
     assert "step 0 (" in err["text"] and "image: dtype <f8 not allowed" in err["text"], err["text"]
     assert node.stats_extra()["frames_not_sent"] == 1 and node.stats_extra()["frames_sent"] == 1
+
+
+def test_a_steps_frames_follow_its_notice_when_the_next_state_comes_or_soon_after():
+    """The notice first (the lights move on), the frames once the next state arrived or FRAMES_AFTER_NOTICE_S
+    later: never after a later step's notice, and the notice's frame_seq is the seq its frame then gets."""
+    ctx = MockContext(SPEC, "cam0")
+    node = CameraNode(ctx, SPEC.resolve_params({"width": 24, "height": 24}))
+    node.on_start()
+    node.on_message("session", start("s1"), None)
+
+    def sent():
+        return [(port, m.step) for port, m in ctx.published if port in ("frames", "notices")]
+
+    node.on_message("state", state("s1", 0), None)
+    assert sent() == [("notices", FrameNotice.READY), ("notices", 0)]
+    node.on_message("state", state("s1", 1), None)  # the lights moved on: step 0's frame goes before anything else
+    assert sent() == [("notices", FrameNotice.READY), ("notices", 0), ("frames", 0), ("notices", 1)]
+    ctx.advance(FRAMES_AFTER_NOTICE_S * 0.9)
+    assert sent()[-1] == ("notices", 1)
+    ctx.advance(FRAMES_AFTER_NOTICE_S * 0.2)  # no next state (the session's last step): the timer sends it
+    assert sent()[-1] == ("frames", 1)
+    notices = [n for n in ctx.of("notices") if n.step >= 0]
+    assert [n.frame_seq for n in notices] == [0, 1] and node.stats_extra()["frames_sent"] == 2

@@ -8,7 +8,7 @@ import pytest
 from lightstage.messages.layouts import even_layout
 from lightstage.messages.patterns import pattern_set
 from lightstage.messages.types import Frame, LightState, SessionStart
-from lightstage.nodes.camera.__main__ import CameraNode
+from lightstage.nodes.camera.__main__ import FRAMES_AFTER_NOTICE_S, CameraNode
 from lightstage.nodes.camera.exposure import next_exposure
 from lightstage.nodes.camera.sim.scenes import SimCamera, make_scene
 from lightstage.nodes.camera.spec import SPEC as CAMERA
@@ -90,6 +90,7 @@ def camera(ctx_params, scene):
         node.on_message("state", LightState(step=step, steps_total=len(steps), pattern=pat, polarization=pol,
                                             bit_depth=16, attempt=0, levels=prog.levels_of(pat), session="hdr",
                                             capture_ns=time.time_ns()), None)
+    ctx.advance(FRAMES_AFTER_NOTICE_S)  # a step's frames go out that long after its notice
     return ctx.of("frames")
 
 
