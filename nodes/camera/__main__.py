@@ -8,8 +8,9 @@ For each light state it takes one photograph, or an exposure set (HDR:
 ``exposures`` given, or ``auto_exposure``), exposed from the moment the LEDs
 have settled: the state is announced as they latch, and the first exposure
 starts the session's ``settle_s`` after that latch. Once they are taken it
-publishes one FrameNotice (the lights move on), then every photograph as a
-Frame (``bracket`` i of ``brackets``). Frames of 8-bit
+publishes one FrameNotice (the lights move on), then, when the next state
+comes (or ``FRAMES_AFTER_NOTICE_S`` later), every photograph as a Frame
+(``bracket`` i of ``brackets``). Frames of 8-bit
 cameras with a ``response_curve`` are linearised (float32). The first frame
 of every session is checked for linearity (``linearity.py``); the verdict,
 logged, is stamped on every frame of the session so the maps can say it.
@@ -308,7 +309,8 @@ class CameraNode(NodeLogic):
         # once the next state has come or FRAMES_AFTER_NOTICE_S passed, while the LEDs settle.
         self.ctx.publish("notices", FrameNotice(camera=self.ctx.name, step=state.step, pattern=state.pattern,
                                                 polarization=state.polarization, status="ok", detail="",
-                                                frame_seq=self.ctx.next_seq("frames") + len(shots) - 1,
+                                                frame_seq=self.ctx.next_seq("frames") + len(shots) - 1 +
+                                                sum(len(held) for _, held, _ in self.unsent),
                                                 session=state.session, capture_ns=shots[0].capture_ns))
         self.unsent.append((state, shots, linearity))
         if self.send_timer is None:
