@@ -32,7 +32,7 @@ demo: $(STAMP)
 demo-calibration: $(STAMP)
 	$(BIN)/lightstage demo calibration
 
-## the default test suite (a few minutes on 2 cores)
+## the default test suite (~11 minutes on 2 cores)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
