@@ -592,7 +592,7 @@ class NodeRunner(Context):
                 heapq.heappop(self._timers)  # else the loop would wake, even spin, for a timer that will not run
             if self._timers:
                 # poll counts whole milliseconds: wake at or before the deadline, then poll without
-                # waiting for the rest of it (a settle time is then kept to ~0.1 ms, not up to 1 ms late)
+                # waiting for the rest of it (a timer then runs ~0.1 ms late, not up to 1 ms)
                 timeout_ms = max(0, min(timeout_ms, int((self._timers[0][0] - time.monotonic()) * 1000)))
             try:
                 events = dict(poller.poll(timeout_ms))
