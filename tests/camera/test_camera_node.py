@@ -154,7 +154,7 @@ def test_a_light_state_stamped_on_a_clock_less_certain_than_the_settle_time_is_n
 
 def test_a_photograph_the_wire_cannot_carry_is_counted_and_said_and_the_next_goes_out():
     """The notice goes out before the frames (the lights move on while they travel): a frame that then cannot be
-    encoded is not lost silently; the separator's end of session also names it as never arrived."""
+    encoded is not lost silently (counted and logged), and the next step's frame goes out."""
     ctx = MockContext(SPEC, "cam0")
     node = CameraNode(ctx, SPEC.resolve_params({"width": 24, "height": 24}))
     node.on_start()

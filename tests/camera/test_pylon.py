@@ -112,7 +112,7 @@ def test_no_camera_says_so_fast(launch, tmp_path):
 
 
 TRIGGERS = """\
-import json, sys, time
+import json, time
 from types import SimpleNamespace
 from lightstage.nodes.camera.backends import CaptureFailed, PylonBackend
 from lightstage.nodes.camera.spec import SPEC
