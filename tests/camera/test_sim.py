@@ -138,3 +138,48 @@ def test_pixel_mean_gives_numpys_mean_exactly(shape, s, dtype):
     want = rays.reshape(h, s, w, s, *shape[2:]).mean(axis=(1, 3))
     got = pixel_mean(rays, s)
     assert got.dtype == want.dtype and got.shape == want.shape and np.array_equal(got, want)
+
+
+def test_positioned_lights_match_the_direction_to_each_led_pixel_by_pixel():
+    """Lights at positions: the render (matrix products of positions) equals the plain sum over LEDs of
+    normalize(P_k - X) and the |P_k - c|^2 / |P_k - X|^2 falloff, on a scene whose left half is matte (the
+    render's two paths: shiny pixels take the whole direction, matte ones only n.l)."""
+    import dataclasses
+
+    from lightstage.messages.brdf import ior_from_f0, led_responses
+    from lightstage.nodes.camera.sim.render import Lights
+
+    sc = make_scene("sphere", SimCamera(40, 40), m=0.25)
+    rho_s = sc.specular_albedo.copy()
+    rho_s[:, :20] = 0.0
+    sc = dataclasses.replace(sc, specular_albedo=rho_s)
+    rng = np.random.default_rng(3)
+    layout = even_layout(24, radius=1.0)
+    positions = layout.directions * (1.0 + rng.uniform(-0.05, 0.05, (layout.n, 1)))
+    center = (0.01, -0.02, 0.0)
+    gains = rng.uniform(0.8, 1.2, (layout.n, 3))
+    lights = Lights(positions, center, gains)
+    emission = rng.uniform(0.0, 1.0, (2, layout.n))
+    D, S = render_emissions(sc, layout, emission, lights=lights)
+
+    m = sc.mask
+    X, n = sc.position[m], sc.normal[m]
+    rgb = gains / gains.mean(axis=1, keepdims=True)
+    D_ref, S_ref = np.zeros((2, len(X), 3)), np.zeros((2, len(X)))
+    shiny = rho_s[m] > 0
+    for k in range(layout.n):
+        vec = positions[k] - X
+        dist2 = np.sum(vec * vec, axis=1)
+        lk = vec / np.sqrt(dist2)[:, None]
+        falloff = np.sum((positions[k] - np.array(center)) ** 2) / dist2
+        cos = np.maximum(np.sum(n * lk, axis=1), 0.0)
+        _, spec = led_responses(n[shiny], sc.view[m][shiny], sc.tangent[m][shiny], sc.m1[m][shiny],
+                                sc.m2[m][shiny], rho_s[m][shiny], lk[shiny][:, None, :],
+                                ior=ior_from_f0(rho_s[m][shiny]).astype(np.float32)[:, None], dtype=np.float64)
+        for e in range(2):
+            D_ref[e] += (emission[e, k] * cos / np.pi * falloff)[:, None] * rgb[k] * sc.diffuse_albedo[m]
+            S_ref[e, shiny] += emission[e, k] * spec[:, 0] * falloff[shiny]
+    # float32 throughout the render (its responses and products): a few float32 roundings of the values
+    assert np.allclose(D[:, m], D_ref, rtol=1e-5, atol=1e-7)
+    assert np.allclose(S[:, m], S_ref, rtol=1e-4, atol=1e-6)
+    assert np.all(S[:, m][:, ~shiny] == 0) and np.all(D[:, ~m] == 0)

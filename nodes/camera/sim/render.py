@@ -117,13 +117,16 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
         samples = None
         c = np.asarray(lights.center, dtype=np.float64)
         dist2_c = np.sum((points - c) ** 2, axis=-1).reshape(-1)  # (n*s,)
+        pts = points.reshape(-1, 3)
+        pts2 = np.einsum("nc,nc->n", pts, pts)
         # tiles of ~150 000 pixel-LED samples, cache-sized whatever the LED count (an OLAT render's were 4096
         # pixels of one LED: its time went to the tiles' overhead)
         tile_px = max(64, 150_000 // max(points.shape[0] * points.shape[1], 1))
     n_s = (samples if samples is not None else points).shape[1]
     E = (np.repeat(emission[:, lit], n_s, axis=1) / n_s).T.astype(np.float32)  # (n*s, n_e)
-    Ec = [(np.repeat(emission[:, lit] * gains_c[:, ch][None, :], n_s, axis=1) / n_s).T.astype(np.float32)
-          for ch in range(3)] if lights.channel_gains is not None else None
+    # coloured LEDs: the three channels' emissions side by side, [(n*s), channel * n_e + e], one product for all
+    Ec = np.concatenate([(np.repeat(emission[:, lit] * gains_c[:, ch][None, :], n_s, axis=1) / n_s).T
+                         for ch in range(3)], axis=1).astype(np.float32) if lights.channel_gains is not None else None
     normal = scene.normal.reshape(-1, 3)
     view = scene.view.reshape(-1, 3)
     tangent = scene.tangent.reshape(-1, 3)
@@ -136,26 +139,36 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
         if progress is not None and n_tile % 16 == 0:
             progress("render", start, len(idx))
         sel = idx[start:start + tile_px]
+        if sel[-1] - sel[0] + 1 == len(sel):  # a run of the mask: views instead of copies
+            sel = slice(int(sel[0]), int(sel[-1]) + 1)
         if points is None:
             dirs, falloff = samples.reshape(-1, 3), None
         else:
-            vec = points.reshape(1, -1, 3) - position[sel][:, None, :]  # (p, n*s, 3)
-            d2 = np.sum(vec * vec, axis=-1)
-            dirs = (vec / np.sqrt(d2)[..., None]).astype(np.float32)
+            # |P - X|^2 and n.(P - X) from matrix products: the (p, n*s, 3) vectors P - X are made only for the
+            # shiny pixels, which need the whole direction (v.l, t.l)
+            X = position[sel]
+            d2 = np.einsum("pc,pc->p", X, X)[:, None] - 2.0 * (X @ pts.T) + pts2[None, :]
+            inv_d = 1.0 / np.sqrt(d2)
             falloff = (dist2_c[None, :] / d2).astype(np.float32)
         shiny = rho_s[sel] > 0  # a matte pixel (a printed board, a white ball) needs no specular term
+        if points is not None:
+            pick = slice(None) if shiny.all() else shiny
+            dirs = ((pts[None, :, :] - X[pick][:, None, :]) * inv_d[pick][..., None]).astype(np.float32)
         if shiny.all():
             diff, spec = led_responses(normal[sel], view[sel], tangent[sel], m1[sel], m2[sel], rho_s[sel], dirs,
                                        ior=_pick(ior, sel), anisotropic=aniso)
         else:
-            nL = normal[sel].astype(np.float32)
-            diff = np.maximum(nL @ dirs.T if dirs.ndim == 2 else np.einsum("pc,pnc->pn", nL, dirs), 0.0)
+            if points is None:
+                diff = normal[sel].astype(np.float32) @ dirs.T
+            else:
+                nL = normal[sel]
+                diff = ((nL @ pts.T - np.einsum("pc,pc->p", nL, X)[:, None]) * inv_d).astype(np.float32)
+            np.maximum(diff, 0.0, out=diff)
             diff *= np.float32(1.0 / np.pi)
             spec = np.zeros_like(diff)
             if shiny.any():
-                d_sh = dirs if dirs.ndim == 2 else dirs[shiny]
-                sh = sel[shiny]
-                _, spec[shiny] = led_responses(normal[sh], view[sh], tangent[sh], m1[sh], m2[sh], rho_s[sh], d_sh,
+                sh = sel[shiny] if isinstance(sel, np.ndarray) else np.flatnonzero(shiny) + sel.start
+                _, spec[shiny] = led_responses(normal[sh], view[sh], tangent[sh], m1[sh], m2[sh], rho_s[sh], dirs,
                                                ior=_pick(ior, sh), anisotropic=aniso)
         if falloff is not None:
             diff *= falloff
@@ -165,8 +178,7 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
         if lights.channel_gains is None:  # white LEDs: one product serves every channel
             D[:, sel, :] = (diff @ E).T[:, :, None] * rd[None, :, :]
         else:
-            for ch in range(3):
-                D[:, sel, ch] = (diff @ Ec[ch]).T * rd[None, :, ch]
+            D[:, sel, :] = ((diff @ Ec).reshape(-1, 3, n_e) * rd[:, :, None]).transpose(2, 0, 1)
     if progress is not None:
         progress("render", len(idx), len(idx))
     return D.reshape(n_e, h, w, 3), S.reshape(n_e, h, w)
