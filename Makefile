@@ -28,7 +28,7 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/lightstage demo
 
-## the whole rig calibration on a simulated perturbed rig (~9 minutes on 2 cores)
+## the whole rig calibration on a simulated perturbed rig (~5.5 minutes on 2 cores)
 demo-calibration: $(STAMP)
 	$(BIN)/lightstage demo calibration
 
