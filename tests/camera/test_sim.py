@@ -140,18 +140,20 @@ def test_pixel_mean_gives_numpys_mean_exactly(shape, s, dtype):
     assert got.dtype == want.dtype and got.shape == want.shape and np.array_equal(got, want)
 
 
-def test_positioned_lights_match_the_direction_to_each_led_pixel_by_pixel():
+@pytest.mark.parametrize("matte_columns", [0, 20])
+def test_positioned_lights_match_the_direction_to_each_led_pixel_by_pixel(matte_columns):
     """Lights at positions: the render (matrix products of positions) equals the plain sum over LEDs of
-    normalize(P_k - X) and the |P_k - c|^2 / |P_k - X|^2 falloff, on a scene whose left half is matte (the
-    render's two paths: shiny pixels take the whole direction, matte ones only n.l)."""
+    normalize(P_k - X) and the |P_k - c|^2 / |P_k - X|^2 falloff, on a shiny scene and on one whose left half
+    is matte (the render's two paths: a tile of shiny pixels only, and one where only the shiny pixels take
+    the whole direction and the matte ones n.l)."""
     import dataclasses
 
     from lightstage.messages.brdf import ior_from_f0, led_responses
     from lightstage.nodes.camera.sim.render import Lights
 
-    sc = make_scene("sphere", SimCamera(40, 40), m=0.25)
-    rho_s = sc.specular_albedo.copy()
-    rho_s[:, :20] = 0.0
+    sc = make_scene("sphere", SimCamera(40, 40), m=0.25, rho_s=0.05)
+    rho_s = np.where(sc.mask, sc.specular_albedo, 0.05)  # shiny everywhere the render looks (the mask)
+    rho_s[:, :matte_columns] = 0.0
     sc = dataclasses.replace(sc, specular_albedo=rho_s)
     rng = np.random.default_rng(3)
     layout = even_layout(24, radius=1.0)

@@ -151,7 +151,7 @@ def render_emissions(scene: Scene, layout: Layout, emission: np.ndarray, *, led_
             inv_d = 1.0 / np.sqrt(d2)
             falloff = (dist2_c[None, :] / d2).astype(np.float32)
         shiny = rho_s[sel] > 0  # a matte pixel (a printed board, a white ball) needs no specular term
-        if points is not None:
+        if points is not None and shiny.any():
             pick = slice(None) if shiny.all() else shiny
             dirs = ((pts[None, :, :] - X[pick][:, None, :]) * inv_d[pick][..., None]).astype(np.float32)
         if shiny.all():
