@@ -61,6 +61,8 @@ class CountingSink(NodeLogic):
 
     def on_stop(self):
         self._write_summary()
+        # tests of the launcher's shutdown stages stop this node slowly on purpose
+        time.sleep(float(os.environ.get("COUNTING_SINK_STOP_DELAY_S", "0")))
 
     def stats_extra(self):
         return {"count": self.count, "bad": self.bad}

@@ -142,6 +142,57 @@ def test_sigint_stops_every_node_within_2_s(launch, tmp_path):
     assert "escalating" not in la.output
 
 
+TWO_SINKS = """\
+nodes:
+  - name: src
+    type: synthetic_source
+    params: {{count: 0, width: 64, height: 48, rate_hz: 100.0}}
+  - name: sink
+    type: counting_sink
+    remap: {{frames: /frames}}
+    params: {{exit_after: {exit_after}}}
+    required: true
+  - name: other
+    type: counting_sink
+    remap: {{frames: /frames}}
+    params: {{exit_after: 0}}
+"""
+
+
+def _wait_for(la, text: str, timeout_s: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while text not in la.output:
+        assert time.monotonic() < deadline, f"no {text!r} in the launcher's output:\n{la.output[-3000:]}"
+        time.sleep(0.01)
+
+
+def test_a_signal_while_the_graph_stops_on_its_own_is_not_an_impatient_second_one(launch, tmp_path):
+    """The required sink's exit stops the graph; a Ctrl-C during that stop (the others are still in their
+    on_stop, 1.5 s) is the user's first: the nodes get their time, nothing is escalated to SIGTERM."""
+    la = launch(TWO_SINKS.format(exit_after=20), env={"COUNTING_SINK_STOP_DELAY_S": "1.5"})
+    _wait_for(la, "stopping graph")
+    time.sleep(0.3)  # into the other sink's slow stop
+    la.proc.send_signal(signal.SIGINT)
+    assert la.wait(15) == 0, la.output[-3000:]
+    assert "escalating" not in la.output, la.output[-3000:]
+
+
+def test_a_second_signal_skips_the_wait_for_the_nodes(launch, tmp_path):
+    """Ctrl-C stops the graph and waits for its nodes (the sinks take 5 s in on_stop); a second Ctrl-C
+    escalates to SIGTERM at once instead of after the SIGINT stage's wait."""
+    la = launch(TWO_SINKS.format(exit_after=0), env={"COUNTING_SINK_STOP_DELAY_S": "5.0"})
+    la.wait_ready()
+    la.proc.send_signal(signal.SIGINT)
+    _wait_for(la, "stopping graph")
+    time.sleep(0.5)
+    assert "escalating" not in la.output  # the first signal: the nodes are being given their time
+    t0 = time.monotonic()
+    la.proc.send_signal(signal.SIGINT)
+    _wait_for(la, "escalating")
+    assert time.monotonic() - t0 < 1.0, "the second signal should skip the SIGINT stage's 2.5 s"
+    assert la.wait(10) is not None
+
+
 def test_sigkill_of_the_launcher_leaves_no_process(launch, tmp_path):
     text, _ = pubsub(tmp_path, count=0, rate=100.0, exit_after=0)
     la = launch(text)

@@ -6,7 +6,9 @@
   messages (``messages/control.py``) must carry it.
 * ``respawn`` restarts a node with exponential backoff up to ``max_restarts``;
   the death of a ``required`` node stops the whole graph.
-* Shutdown escalates per process group: SIGINT, then SIGTERM, then SIGKILL.
+* Shutdown escalates per process group: SIGINT, then SIGTERM, then SIGKILL; every SIGINT or SIGTERM the
+  launcher receives after its first skips a stage's wait (the first never does, even during a stop the
+  graph began itself).
 * The graph is *ready* once every node has reported that all subscribers
   wired to it have joined; the launcher then tells every node.
 
@@ -115,7 +117,8 @@ class Supervisor:
         self.graph_ready = False
         self.ready_at: float | None = None
         self.started = time.time()
-        self._signals = 0  # SIGINT/SIGTERM received while stopping (each skips a shutdown stage)
+        self._received = 0  # SIGINT/SIGTERM received
+        self._signals = 0  # of those, the ones after the first (each skips a shutdown stage)
         self.pending_commands: dict[int, PendingCommand] = {}
         self._ids = itertools.count(1)
         self._pub_id = new_pub_id()
@@ -226,8 +229,10 @@ class Supervisor:
     def run(self) -> int:
         """Supervise until the graph stops; return the launcher's exit code."""
         def on_signal(signum, _frame):
-            if self.stopping:
+            self._received += 1
+            if self._received > 1:
                 self._signals += 1  # impatient: skip the waits, SIGTERM now, SIGKILL on a third signal
+            # (the first signal never is, even while the graph stops on its own: its nodes still get their time)
             self.request_stop(f"{signal.Signals(signum).name} received")
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
