@@ -117,8 +117,7 @@ class Supervisor:
         self.graph_ready = False
         self.ready_at: float | None = None
         self.started = time.time()
-        self._received = 0  # SIGINT/SIGTERM received
-        self._signals = 0  # of those, the ones after the first (each skips a shutdown stage)
+        self._received = 0  # SIGINT/SIGTERM received (see _impatience)
         self.pending_commands: dict[int, PendingCommand] = {}
         self._ids = itertools.count(1)
         self._pub_id = new_pub_id()
@@ -230,9 +229,6 @@ class Supervisor:
         """Supervise until the graph stops; return the launcher's exit code."""
         def on_signal(signum, _frame):
             self._received += 1
-            if self._received > 1:
-                self._signals += 1  # impatient: skip the waits, SIGTERM now, SIGKILL on a third signal
-            # (the first signal never is, even while the graph stops on its own: its nodes still get their time)
             self.request_stop(f"{signal.Signals(signum).name} received")
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
@@ -490,11 +486,17 @@ class Supervisor:
         except (ProcessLookupError, PermissionError):
             pass
 
+    @property
+    def _impatience(self) -> int:
+        """Signals after the first: each skips a shutdown stage's wait (a second SIGTERMs now, a third SIGKILLs).
+        The first never does, even while the graph stops on its own: its nodes still get their time."""
+        return max(self._received - 1, 0)
+
     def _shutdown(self) -> None:
         say("stopping", f"stopping graph {self.graph.graph_id}: {self.stop_reason}")
         running = [p for p in self.procs.values() if p.proc is not None and p.proc.poll() is None]
         for stage, (sig, wait_s) in enumerate(ESCALATION):
-            if stage < min(self._signals, 2):
+            if stage < min(self._impatience, 2):
                 continue
             running = [p for p in running if p.proc.poll() is None]
             if not running:
@@ -502,9 +504,9 @@ class Supervisor:
             for p in running:
                 self._signal(p, sig)
             deadline = time.monotonic() + wait_s
-            signals = self._signals
+            impatience = self._impatience
             while time.monotonic() < deadline and any(p.proc.poll() is None for p in running):
-                if self._signals != signals:
+                if self._impatience != impatience:
                     break  # another Ctrl-C: next stage now
                 time.sleep(0.02)
             left = [p.name for p in running if p.proc.poll() is None]
