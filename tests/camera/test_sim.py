@@ -185,3 +185,15 @@ def test_positioned_lights_match_the_direction_to_each_led_pixel_by_pixel(matte_
     assert np.allclose(D[:, m], D_ref, rtol=1e-5, atol=1e-7)
     assert np.allclose(S[:, m], S_ref, rtol=1e-4, atol=1e-6)
     assert np.all(S[:, m][:, ~shiny] == 0) and np.all(D[:, ~m] == 0)
+
+
+def test_the_orange_is_the_same_whatever_its_dimples_chunk(monkeypatch):
+    """The peel is computed in chunks of pixels (memory): chunk edges leave no trace."""
+    from lightstage.nodes.camera.sim import scenes
+
+    whole = make_scene("orange", SimCamera(64, 64))
+    monkeypatch.setattr(scenes, "DIMPLE_CHUNK", 97)  # many chunks, the last one short
+    chunked = make_scene("orange", SimCamera(64, 64))
+    assert whole.mask.sum() > 10 * 97
+    for field in ("normal", "tangent", "m1", "specular_albedo", "diffuse_albedo"):
+        assert np.array_equal(getattr(whole, field), getattr(chunked, field)), field

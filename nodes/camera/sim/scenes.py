@@ -248,6 +248,31 @@ def _smooth_field(points: np.ndarray, rng: np.random.Generator, terms: int = 12)
     return np.cos(points @ k.T + ph).sum(-1) / np.sqrt(terms / 2)
 
 
+#: pixels per chunk of the orange's dimples (their per-dimple terms take ~600 bytes a pixel)
+DIMPLE_CHUNK = 1 << 18
+
+
+def _dimpled(n: np.ndarray, v: np.ndarray, c: np.ndarray, size: np.ndarray, tree, dimple_depth: float):
+    """The peel's normals at sphere normals ``n`` (p, 3) seen along ``v``, and each one's dimple depth in [0, ~1].
+
+    Radial height (in sphere radii) h(p) = -depth * sum_i exp(-|p - c_i|^2 / 2 s_i^2) over the 6 nearest
+    dimples c_i of sizes s_i: depressions. Its gradient, grad h = sum_i g_i (p - c_i) / s_i^2, tilts the
+    normal: n' = normalize(n - grad_t h).
+    """
+    _, idx = tree.query(n, k=6)
+    cc = c[idx]  # (p, k, 3)
+    s2 = size[idx] ** 2
+    diff = n[:, None, :] - cc
+    g = dimple_depth * np.exp(-np.sum(diff * diff, -1) / (2 * s2))
+    grad = np.sum((g / s2)[..., None] * diff, axis=1)
+    grad -= np.sum(grad * n, -1, keepdims=True) * n
+    n_pert = n - grad
+    n_pert /= np.linalg.norm(n_pert, axis=-1, keepdims=True)
+    # At the silhouette a dimple could tilt the normal away from the camera: keep the sphere's there.
+    n_pert = np.where((np.sum(n_pert * v, -1) < 0.05)[:, None], n, n_pert)
+    return n_pert, g.sum(1) / dimple_depth  # depth: 0 on the rim, ~1 at a dimple's centre
+
+
 def orange(cam: SimCamera, *, radius=1.0, dimples=2500, dimple_depth=0.005, seed=7, ior=None) -> Scene:
     """The seed's figure: a plastic orange with a dimpled peel."""
     from scipy.spatial import cKDTree
@@ -260,21 +285,11 @@ def orange(cam: SimCamera, *, radius=1.0, dimples=2500, dimple_depth=0.005, seed
     c /= np.linalg.norm(c, axis=1, keepdims=True)
     size = np.sqrt(4 * np.pi / dimples) * rng.uniform(0.35, 0.55, dimples)
     tree = cKDTree(c)
-    dist, idx = tree.query(n, k=6)
-    # Radial height (in sphere radii) h(p) = -depth * sum_i exp(-|p - c_i|^2 / 2 s_i^2): depressions.
-    # Its gradient, grad h = sum_i g_i (p - c_i) / s_i^2, tilts the normal: n' = normalize(n - grad_t h).
-    cc = c[idx]  # (p, k, 3)
-    s2 = size[idx] ** 2
-    diff = n[:, None, :] - cc
-    g = dimple_depth * np.exp(-np.sum(diff * diff, -1) / (2 * s2))
-    grad = np.sum((g / s2)[..., None] * diff, axis=1)
-    grad -= np.sum(grad * n, -1, keepdims=True) * n
-    n_pert = n - grad
-    n_pert /= np.linalg.norm(n_pert, axis=-1, keepdims=True)
-    # At the silhouette a dimple could tilt the normal away from the camera: keep the sphere's there.
     v = base.view[hit]
-    n_pert = np.where((np.sum(n_pert * v, -1) < 0.05)[:, None], n, n_pert)
-    depth = g.sum(1) / dimple_depth  # 0 on the rim, ~1 at a dimple's centre
+    n_pert, depth = np.empty_like(n), np.empty(len(n))
+    for start in range(0, len(n), DIMPLE_CHUNK):  # chunks: the per-dimple terms are (pixels, 6, 3) arrays
+        part = slice(start, start + DIMPLE_CHUNK)
+        n_pert[part], depth[part] = _dimpled(n[part], v[part], c, size, tree, dimple_depth)
     field = _smooth_field(n, rng)
     m = np.clip(0.24 + 0.07 * field + 0.05 * np.clip(depth, 0, 1), 0.12, 0.45)
     rho_s = np.clip(0.05 + 0.012 * _smooth_field(n, rng), 0.03, 0.08)
