@@ -60,10 +60,11 @@ def drive(port: int, screenshot: Path, timeout_s: float = 90.0) -> dict:
                                        arg=" ".join(sessions) or "-", timeout=timeout_s * 1000)
                 sessions.append(page.locator("#session").inner_text().split(" ")[1])
                 page.wait_for_selector("figure.cam img", timeout=timeout_s * 1000)
-                if len(sessions) == 1:
-                    first = page.locator("figure.cam img").first.get_attribute("src")
-            page.wait_for_function("src => { const i = document.querySelector('figure.cam img');"
-                                   " return i && i.src !== src; }", arg=first, timeout=timeout_s * 1000)
+            # the previews follow the second session: they say whose frame they show (the pixels of its last
+            # frame may well be those of the first session's, 8-bit and at the same light)
+            page.wait_for_function("s => { const f = document.querySelector('figure.cam');"
+                                   " return f && f.dataset.session === s; }", arg=sessions[-1],
+                                   timeout=timeout_s * 1000)
             seen["previews_changed"] = True
             seen["sessions"] = sessions
             page.wait_for_function("s => [...document.querySelectorAll('figure.map figcaption')]"

@@ -27,12 +27,14 @@ class ConsoleNode(NodeLogic):
     def on_start(self):
         self.lock = threading.Lock()
         self.frames: dict[str, Frame] = {}  # camera -> newest frame (a reference, not a copy)
-        self.previews: dict[str, tuple[int, dict]] = {}  # camera -> (id of the frame it shows, preview)
+        # camera -> (the frame it shows, its preview): the frame itself, not its id(), which a newer frame may
+        # reuse once the old one is freed (the page then kept the old preview)
+        self.previews: dict[str, tuple[Frame, dict]] = {}
         self.state: dict = {}
         self.session: dict = {}
         self.sphere: list = []
         self.maps: dict[str, Maps] = {}
-        self.map_previews: dict[str, tuple[int, dict]] = {}
+        self.map_previews: dict[str, tuple[tuple, dict]] = {}  # camera -> ((maps, photograph), preview)
         self.photos: dict[str, SeparatedFrame] = {}  # camera -> its newest photograph of the validation pattern
         self.lights: dict[str, tuple] = {}  # session -> (LED directions, the validation pattern's emission, it)
         self.logs: deque = deque(maxlen=80)
@@ -134,19 +136,19 @@ class ConsoleNode(NodeLogic):
         cameras = {}
         for cam, f in sorted(frames.items()):
             cached = self.previews.get(cam)
-            if cached is None or cached[0] != id(f):
+            if cached is None or cached[0] is not f:
                 p = view.frame_preview(f.image, f.black_level, f.white_level, width)
                 p.update(pattern=f.pattern, polarization=f.polarization, step=f.step, session=f.session)
-                cached = self.previews[cam] = (id(f), p)
+                cached = self.previews[cam] = (f, p)
             cameras[cam] = cached[1]
         out["cameras"] = cameras
         shown = {}
         for cam, m in sorted(maps.items()):
             photo = photos.get(cam)
             photo = photo if photo is not None and photo.session == m.session else None
-            key = (id(m), id(photo))
+            key = (m, photo)
             cached = self.map_previews.get(cam)
-            if cached is None or cached[0] != key:
+            if cached is None or cached[0][0] is not m or cached[0][1] is not photo:
                 cached = self.map_previews[cam] = (key, {
                     "session": m.session, "complete": m.complete,
                     "maps": {name: view.map_preview(name, m.maps[name], width) for name in MAP_PREVIEWS

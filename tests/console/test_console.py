@@ -41,3 +41,34 @@ def test_console_shows_the_graph_starts_a_session_and_shows_previews_and_maps(la
     for sid in seen["sessions"]:
         assert client.command("lights", "result", {"session": sid})["status"] == "complete"
     assert len(set(seen["sessions"])) == 2
+
+
+def test_the_camera_preview_follows_a_new_frame_even_at_the_old_frames_address():
+    """The preview cache once keyed frames by id(): a new frame allocated where the freed old one was (CPython
+    reuses the memory at once) got the old preview. Frames are made and dropped until one lands there."""
+    import threading
+
+    import numpy as np
+
+    from lightstage.messages.types import Frame
+    from lightstage.nodes.console.__main__ import ConsoleNode
+
+    node = ConsoleNode.__new__(ConsoleNode)  # the page side only: no server, no launcher
+    node.lock, node.frames, node.previews, node.maps, node.map_previews = threading.Lock(), {}, {}, {}, {}
+    node.photos, node.lights, node.state, node.session, node.sphere = {}, {}, {}, {}, []
+    node.logs, node.rates, node.nodes, node.error = [], {}, [], ""
+    node.params = {"preview_px": 8, "query": ""}
+    node.nodes_at = float("inf")  # never asks the launcher
+
+    def frame(step: int) -> Frame:
+        return Frame(session="s1", camera="cam0", pattern="full", polarization="cross", step=step, exposure_s=0.1,
+                     gain=1.0, black_level=0.0, white_level=255.0, bit_depth=8, intrinsics=[1.0] * 9,
+                     pose=[1.0] * 16, noise={}, radiance_scale=1.0, backend="sim",
+                     image=np.full((8, 8), step, np.uint8))
+
+    node.frames["cam0"] = frame(0)
+    assert node.snapshot()["cameras"]["cam0"]["step"] == 0
+    for step in range(1, 200):
+        node.frames["cam0"] = None  # the old frame dropped, as a newer message replaces it
+        node.frames["cam0"] = frame(step)
+        assert node.snapshot()["cameras"]["cam0"]["step"] == step, f"frame {step} shown as an older one"
