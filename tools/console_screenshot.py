@@ -65,7 +65,7 @@ def drive(port: int, screenshot: Path, timeout_s: float = 90.0) -> dict:
             page.wait_for_function("s => { const f = document.querySelector('figure.cam');"
                                    " return f && f.dataset.session === s; }", arg=sessions[-1],
                                    timeout=timeout_s * 1000)
-            seen["previews_changed"] = True
+            seen["previews_follow_the_second_session"] = True
             seen["sessions"] = sessions
             page.wait_for_function("s => [...document.querySelectorAll('figure.map figcaption')]"
                                    ".some(c => c.textContent.includes(s))", arg=sessions[-1],

@@ -30,7 +30,7 @@ def test_console_shows_the_graph_starts_a_session_and_shows_previews_and_maps(la
         console.wait(15)
         log.close()
     assert seen["nodes"] == ["cam0", "lights", "roughness", "separator"]
-    assert seen["previews_changed"]
+    assert seen["previews_follow_the_second_session"]
     assert seen["maps"] == ["beckmann_m", "confidence", "diffuse_albedo", "specular_normal"]
     v = seen["validation"]  # the maps rendered under the session's last pattern beside its photograph
     assert v["status"] == "ok" and v["images"] == ["photograph", "rendering", "difference"], v
