@@ -48,7 +48,7 @@ from lightstage.nodes.roughness.lut import get_lut
 
 def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536, workers: int = 1) -> dict:
     """Read every input once and write every output once, in the estimator's tiles, on ``workers`` threads (numpy
-    releases the GIL in its loops, as the kernel does)."""
+    releases the GIL in its loops, as the kernel does), started as the estimator starts its own."""
     h, w = capture.shape
     tile_rows = max(1, tile_px // w)
     outs = {k: np.empty(s, np.float32) for k, s in out_shapes.items()}
@@ -64,12 +64,13 @@ def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536, workers
         for k, o in outs.items():
             o[rows] = acc[..., None] if o.ndim == 3 else acc
 
-    if workers <= 1:
-        for r0 in range(0, h, tile_rows):
+    starts = range(0, h, tile_rows)
+    if workers <= 1 or len(starts) == 1:  # as ``estimate_maps``: one tile runs on the calling thread, no pool
+        for r0 in starts:
             tile(r0)
     else:
         with ThreadPoolExecutor(workers) as pool:
-            list(pool.map(tile, range(0, h, tile_rows)))
+            list(pool.map(tile, starts))
     return outs
 
 
