@@ -504,14 +504,28 @@ class NodeRunner(Context):
                            traceback=traceback.format_exc(limit=8))
 
     def _maybe_ready(self) -> None:
+        """Ready: every wired reliable subscriber has joined this node's topics, and every wired publisher has
+        confirmed this node's joins (a respawned node is announced to the others only then: what they publish
+        after that reaches it). A publisher silent for ``join_timeout_s`` is named, and not waited for."""
         if self._ready_sent:
             return
-        if all(not self.publisher.missing_joins(t) for t in self.publisher.topics):
-            self._ready_sent = True
-            self._control_send(NodeReady(name=self.name, token=self.wiring.token))
-            if self.control is None and not self._graph_ready:
-                self._graph_ready = True
-                self._call(self.logic.on_graph_ready)
+        if any(self.publisher.missing_joins(t) for t in self.publisher.topics):
+            return
+        unconfirmed = sorted(p for s in self.subs for p in s.unconfirmed)
+        if unconfirmed:
+            if time.monotonic() - self.started < self.params["join_timeout_s"]:
+                return
+            self.log.error("node.join_unconfirmed",
+                           "publishers never confirmed this node's subscriptions within "
+                           f"{self.params['join_timeout_s']:g} s: {', '.join(f'{p} ({t})' for p, t in unconfirmed)}; "
+                           "ready anyway, it may miss what they publish first", unconfirmed=unconfirmed)
+            for s in self.subs:
+                s.unconfirmed.clear()
+        self._ready_sent = True
+        self._control_send(NodeReady(name=self.name, token=self.wiring.token))
+        if self.control is None and not self._graph_ready:
+            self._graph_ready = True
+            self._call(self.logic.on_graph_ready)
 
     def _publish_stats(self) -> None:
         if "stats" not in self._ports:
@@ -605,15 +619,16 @@ class NodeRunner(Context):
                     os.read(self._wake_r, 4096)
                 except BlockingIOError:
                     pass
-            if self.publisher.reliable in events or self.publisher.lossy in events:
+            if (self.publisher.reliable in events or self.publisher.lossy in events
+                    or self.publisher.unsent_confirmations):
                 self.publisher.service_joins()
-                self._maybe_ready()
             if self.control is not None and self.control in events:
                 self._handle_control()
             for sock, sub in by_socket.items():
                 if sock in events and not self._stopping:
                     for msg, meta in sub.receive(self._decode_error):
                         self._call(self.logic.on_message, sub.port, msg, meta)
+            self._maybe_ready()  # joins serviced, confirmations received, or the wait for them over
             self._run_finished()
             self._run_timers()
         return self._shutdown()

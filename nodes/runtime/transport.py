@@ -14,7 +14,11 @@ drop, so no message is lost silently, whatever the mode.
 Slow joiners: a subscriber adds a marker subscription naming itself
 (:func:`nodes.runtime.wiring.join_topic`). A publisher sees it arrive through
 XPUB and holds its first reliable publish on a topic until every subscriber
-wired at launch has joined.
+wired at launch has joined. Late joiners (a respawned node): the publisher
+answers each marker with a confirmation only that subscriber receives
+(:func:`nodes.runtime.wiring.join_confirmation`), and a node says it is
+ready once every publisher wired to it has confirmed, so nothing published
+after its readiness is announced passes it by.
 
 Hostile peers: only subscribers with the launcher's credentials get through
 the reliable socket's handshake (``gate.py``: PLAIN on ipc; on tcp every
@@ -29,7 +33,7 @@ as ``seq_jumps``, not as 10^19 drops.
 from __future__ import annotations
 
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -37,7 +41,7 @@ import zmq
 
 from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, decode, decode_raw, encode, frames_nbytes
 from .gate import RELIABLE, WATCH, Gate, KeyPair, curve_client, curve_server
-from .wiring import SubWiring, join_topic, parse_join
+from .wiring import SubWiring, join_confirmation, join_topic, parse_confirmation, parse_join
 
 MAX_SUBSCRIPTION_BYTES = 64 << 10  # a topic name or join marker is far shorter
 MAX_GAP = 1 << 32  # a larger jump in one publisher's sequence numbers is no loss but a forgery or a bug
@@ -138,6 +142,7 @@ class Publisher:
         self.counters = counters
         self.topics: dict[str, _Topic] = {}
         self.lossy_prefixes: set[bytes] = set()  # what latest-mode subscribers asked for
+        self.unsent_confirmations: deque[bytes] = deque()  # join markers whose confirmation could not go yet
         # ``gate``: only its admitted subscribers pass the reliable socket's handshake; None: anyone (by hand)
         self.gate = gate
         self.reliable = zctx.socket(zmq.XPUB)
@@ -167,7 +172,8 @@ class Publisher:
         self.topics[topic] = _Topic(schema, set(expected), gate_open=not expected)
 
     def service_joins(self) -> None:
-        """Read pending subscription messages (non-blocking)."""
+        """Read pending subscription messages and confirm the joins among them (non-blocking)."""
+        self._send_confirmations()
         for sock in (self.reliable, self.lossy):
             while True:
                 try:
@@ -194,8 +200,19 @@ class Publisher:
                     t.joined.add(who)
                     if t.expected <= t.joined:
                         t.gate_open = True
+                    self.unsent_confirmations.append(raw[1:])
+                    self._send_confirmations()
                 else:
                     t.joined.discard(who)
+
+    def _send_confirmations(self) -> None:
+        while self.unsent_confirmations:
+            try:
+                self.reliable.send_multipart(join_confirmation(self.unsent_confirmations[0], self.source),
+                                             flags=zmq.NOBLOCK)
+            except zmq.Again:  # its queue is already full (it joined while we stream): sent at a later look
+                return
+            self.unsent_confirmations.popleft()
 
     def missing_joins(self, topic: str) -> set[str]:
         t = self.topics[topic]
@@ -314,6 +331,10 @@ class Subscription:
         self.socket.setsockopt(zmq.LINGER, 0)
         if wiring.max_bytes:
             self.socket.setsockopt(zmq.MAXMSGSIZE, wiring.max_bytes)
+        self.subscriber = subscriber
+        #: (source, topic) pairs whose join no publisher has confirmed yet (reliable ports)
+        self.unconfirmed = ({(src, t) for t, srcs in wiring.confirms.items() for src in srcs}
+                            if self.mode == "reliable" else set())
         self.curve = curve
         self.publishers = dict(wiring.publishers)
         self.server_keys = dict(wiring.server_keys)
@@ -356,6 +377,8 @@ class Subscription:
                 frames = self.socket.recv_multipart(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 break
+            if self._confirmation(frames):
+                continue
             item = self._decode(frames, on_decode_error)
             if item is not None:
                 if self.mode == "latest":
@@ -369,6 +392,15 @@ class Subscription:
             if self.mode == "reliable" and len(out) >= self.batch:
                 break
         return out
+
+    def _confirmation(self, frames) -> bool:
+        """A publisher's confirmation of our join (no message: not counted, not handled)."""
+        if len(frames) != 2 or frames[0].bytes[:1] != b"\0":  # a topic never starts with NUL
+            return False
+        parsed = parse_confirmation([f.bytes for f in frames])
+        if parsed is not None and parsed[0] == self.subscriber:
+            self.unconfirmed.discard((parsed[2], parsed[1]))
+        return True
 
     def _decode(self, frames, on_decode_error) -> tuple[Message, Meta] | None:
         label = self._topic_label(frames)

@@ -43,6 +43,10 @@ class SubWiring:
     max_bytes: int = 0
     #: tcp graphs: publisher fq name -> its CURVE public key (the server key this port's connects expect)
     server_keys: dict[str, str] = field(default_factory=dict)
+    #: reliable ports: topic -> the ``source`` names whose confirmation of this subscriber's join the node
+    #: waits for before it says it is ready (a respawned node then hears every message published after
+    #: its restart is announced); empty (a node started by hand): no wait
+    confirms: dict[str, list[str]] = field(default_factory=dict)
 
 
 @dataclass
@@ -97,6 +101,27 @@ def join_topic(subscriber: str, topic: str) -> bytes:
     matches a real message.
     """
     return b"\0join\0" + subscriber.encode() + b"\0" + topic.encode()
+
+
+def join_confirmation(marker: bytes, source: str) -> list[bytes]:
+    """What a publisher sends back on seeing a join ``marker``: the marker as topic, so only the subscriber
+    that made it receives it (a SUB matches by prefix; the NUL after its name keeps other subscribers'
+    markers apart), and the publisher's ``source`` name. Its subscriptions reached the publisher before
+    the marker, so from then on it receives what the publisher sends."""
+    return [marker, source.encode()]
+
+
+def parse_confirmation(frames: list[bytes]) -> tuple[str, str, str] | None:
+    """``(subscriber, topic, source)`` of a join confirmation, or None for any other message."""
+    if len(frames) != 2 or not frames[0].startswith(b"\0join\0"):
+        return None
+    parsed = parse_join(b"\1" + frames[0])
+    if parsed is None:
+        return None
+    try:
+        return parsed[1], parsed[2], frames[1].decode()
+    except UnicodeDecodeError:
+        return None
 
 
 def parse_join(sub_msg: bytes) -> tuple[bool, str, str] | None:

@@ -124,6 +124,33 @@ def test_respawn_with_backoff_then_give_up(launch, tmp_path):
     assert rc == 1  # a node failed for good
 
 
+def test_a_respawned_subscriber_is_ready_only_once_its_publisher_has_taken_its_subscription(launch, tmp_path):
+    """The source is frozen (SIGSTOP) while the sink respawns: the new sink cannot have joined it, so it must
+    not say it is ready (the launcher would announce the restart, and whatever the others publish at once,
+    a session captured again, would pass it by). Once the source runs again it confirms the join."""
+    text, _ = pubsub(tmp_path, count=0, rate=100.0, exit_after=0)
+    la = launch(text.replace("required: true", "respawn: {max_restarts: 1, backoff_s: 0.1}"))
+    c = la.wait_ready()
+    nodes = lambda: {n["name"]: n for n in c.request("nodes")}  # noqa: E731
+    src = nodes()["src"]["pid"]
+    os.kill(src, signal.SIGSTOP)
+    try:
+        os.kill(nodes()["sink"]["pid"], signal.SIGKILL)
+        deadline = time.monotonic() + 20
+        while "[sink] node.start" not in la.output.partition("respawn 1/1")[2]:  # the new sink is up
+            assert time.monotonic() < deadline, la.output[-3000:]
+            time.sleep(0.05)
+        time.sleep(1.0)  # the old code was ready by now: its own publications' joins take milliseconds
+        assert not nodes()["sink"]["ready"], "ready before the frozen source could have taken its subscription"
+    finally:
+        os.kill(src, signal.SIGCONT)
+    deadline = time.monotonic() + 15
+    while not nodes()["sink"]["ready"]:
+        assert time.monotonic() < deadline, la.output[-3000:]
+        time.sleep(0.05)
+    assert "join_unconfirmed" not in la.output
+
+
 def test_sigint_stops_every_node_within_2_s(launch, tmp_path):
     text, _ = pubsub(tmp_path, count=0, rate=100.0, exit_after=0)
     la = launch(text)

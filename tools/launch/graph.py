@@ -285,9 +285,12 @@ def assign_endpoints(graph: Graph, graph_id: str | None = None, hosts: dict | No
                 pubs_t = graph.topics[t].publishers
                 if not any(p not in external and graph.nodes[p].spec.republishes for p in pubs_t):
                     sources[t] = sorted(external[p][0] if p in external else p for p in pubs_t)
+            # every publisher of a reliable topic confirms the join under its own source name (a player's too)
+            confirms = {t: sorted(external[p][0] if p in external else p for p in graph.topics[t].publishers)
+                        for t in topics} if mode == "reliable" else {}
             limit = max([sizes.get(t, UNKNOWN_FRAME_BYTES) for t in topics] or [SMALL_FRAME_BYTES])
             subs.append(SubWiring(port, topics, mode, publishers, raw=gn.spec.subscribes[port].raw,
-                                  midstream=midstream, sources=sources, max_bytes=limit + (1 << 20),
+                                  midstream=midstream, sources=sources, confirms=confirms, max_bytes=limit + (1 << 20),
                                   server_keys={p: public[p] for p in publishers} if curve else {}))
         gn.wiring = Wiring(name=name, type=gn.spec.type, namespace=gn.decl.namespace, params=gn.params,
                            bind=binds[name], publications=pubs, subscriptions=subs, control=graph.control,
