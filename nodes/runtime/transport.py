@@ -346,10 +346,14 @@ class Subscription:
             self.socket.plain_password = key.encode()
         for topic in sorted(self.topics):
             self.socket.subscribe(topic.encode())
-            if self.mode == "reliable":
-                self.socket.subscribe(join_topic(subscriber, topic))
         for endpoint, publisher in sorted({e: p for p, e in wiring.publishers.items()}.items()):
             self._connect(endpoint, endpoint_owner=publisher)
+        if self.mode == "reliable":
+            # after the connects: ZeroMQ gives a new connection the subscriptions made so far (in byte order,
+            # which would put a marker's NUL first), then later ones in order, so each publisher has the
+            # topics before it sees (and confirms) the markers
+            for topic in sorted(self.topics):
+                self.socket.subscribe(join_topic(subscriber, topic))
 
     def _connect(self, endpoint: str, endpoint_owner: str) -> None:
         if self.curve is not None:

@@ -79,6 +79,26 @@ def test_a_join_is_confirmed_to_its_subscriber_alone_once_the_publisher_has_read
         ctx.destroy(0)
 
 
+def test_a_publisher_sees_a_subscribers_topics_before_its_join_markers(tmp_path):
+    """A marker confirms the subscriptions before it; ZeroMQ hands a new connection those made before the connect
+    in byte order (a marker's NUL first), so the markers must be made after it."""
+    ctx = zmq.Context()
+    try:
+        xpub = ctx.socket(zmq.XPUB)
+        xpub.setsockopt(zmq.XPUB_VERBOSE, 1)
+        xpub.bind(f"ipc://{tmp_path}/x")
+        sub = Subscription(ctx, SubWiring("in", ["b", "a"], "reliable", publishers={"p": f"ipc://{tmp_path}/x"}),
+                           subscriber="me", hwm=10, counters=Counters(), tracker=SeqTracker())
+        seen = []
+        while len(seen) < 4 and xpub.poll(2000):
+            seen.append(xpub.recv())
+        assert sorted(seen[:2]) == [b"\1a", b"\1b"] and sorted(seen[2:]) == [b"\1" + join_topic("me", t)
+                                                                             for t in ("a", "b")], seen
+        sub.close()
+    finally:
+        ctx.destroy(0)
+
+
 def test_a_confirmation_that_finds_the_queue_full_is_sent_once_there_is_room(tmp_path):
     ctx = zmq.Context()
     try:
