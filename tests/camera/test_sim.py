@@ -197,3 +197,41 @@ def test_the_orange_is_the_same_whatever_its_dimples_chunk(monkeypatch):
     assert whole.mask.sum() > 10 * 97
     for field in ("normal", "tangent", "m1", "specular_albedo", "diffuse_albedo"):
         assert np.array_equal(getattr(whole, field), getattr(chunked, field)), field
+
+
+def test_a_rig_whose_photographs_are_all_kept_lets_its_renderings_go_and_photographs_the_same(monkeypatch):
+    """Without noise every photograph is kept; once all of the program's are, the renderings go (memory of a
+    4 MP camera), the next session photographs from what was kept, and an exposure not kept is rendered when
+    taken, to what the renderings gave within float32 rounding (quantized: at most 1 DN apart)."""
+    from lightstage.nodes.camera.sim import render as render_mod, rig as rig_mod
+    from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
+
+    monkeypatch.setattr(rig_mod, "_RENDERED", {})
+    monkeypatch.setattr(rig_mod, "_PHOTOGRAPHS", {})
+    cam, layout = SimCamera(48, 40), even_layout(24)
+    patterns = list(SETS["isotropic"])
+    sensor = SensorParams(noise=False)
+    first = SimRig("s1", "cam0", cam, layout, patterns, 16, {"name": "orange"}, sensor)
+    other_exposure = {p: first.photograph(0, 0, p, "parallel", exposure_s=0.01).copy() for p in patterns}
+    shots = {}
+    for i, p in enumerate(patterns):
+        for pol in ("cross", "parallel"):
+            assert first.D is not None  # not before every photograph is kept
+            shots[(p, pol)] = first.photograph(i, 0, p, pol).copy()
+    assert first.D is None and first.S is None
+
+    def no_rendering(*a, **k):
+        raise AssertionError("rendered again")
+
+    monkeypatch.setattr(rig_mod, "render_emissions", no_rendering)
+    second = SimRig("s2", "cam0", cam, layout, patterns, 16, {"name": "orange"}, sensor)
+    assert second.D is None
+    for i, p in enumerate(patterns):
+        for pol in ("cross", "parallel"):
+            assert np.array_equal(second.photograph(i, 0, p, pol), shots[(p, pol)])
+    monkeypatch.setattr(rig_mod, "render_emissions", render_mod.render_emissions)
+    for key in [k for k in rig_mod._PHOTOGRAPHS if k[4] == 0.01]:  # as if never kept: rendered when taken
+        del rig_mod._PHOTOGRAPHS[key]
+    for p in patterns:
+        again = second.photograph(0, 0, p, "parallel", exposure_s=0.01).astype(int)
+        assert np.abs(again - other_exposure[p]).max() <= 1, p

@@ -189,12 +189,25 @@ class SimRig:
             img.flags.writeable = False  # shared by every session's Frame
             if sum(a.nbytes for a in _PHOTOGRAPHS.values()) + img.nbytes <= PHOTOGRAPHS_MAX_BYTES:
                 _PHOTOGRAPHS[key] = img
+                self._release_renderings(exposure_s)
             return img
         parts = (self.session, self.camera_name, step, attempt) + ((bracket,) if bracket else ())
         rng = np.random.default_rng(seed_for(*parts))
         return expose(self.radiance(pattern, polarization, levels), exposure_s=exposure_s, gain=s.gain,
                       radiance_scale=s.radiance_scale, black_level=s.black_level, bit_depth=s.bit_depth,
                       e_per_dn=s.e_per_dn, read_noise_dn=s.read_noise_dn, rng=rng)
+
+    def _release_renderings(self, exposure_s: float) -> None:
+        """Once every pattern's photograph in both polarizations is kept, the program's renderings serve no
+        photograph of it any more: they go (at 4 MP ~0.45 GB a camera), and anything else (another exposure,
+        other levels) is rendered when taken, as for a program too large to render at once."""
+        if self.D is None or exposure_s != self.sensor.exposure_s:
+            return
+        if all((self._rendered_key, p, pol, None, exposure_s, self.sensor) in _PHOTOGRAPHS
+               for p in self.program.patterns for pol in ("cross", "parallel")):
+            _RENDERED[self._rendered_key] = (self.scene, None, None)
+            self.D = self.S = None
+            self._last = None
 
     def dark_frame(self) -> np.ndarray:
         """A photograph with every LED off: the black level and the read noise (a capped lens, a dark stage)."""
