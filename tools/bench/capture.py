@@ -308,7 +308,7 @@ def main(argv=None) -> None:
     ap.add_argument("--readout-s", type=float, default=0.005)
     ap.add_argument("--sessions", type=int, default=1, help="measured sessions per run, after a warm-up one (the median one leads the JSON)")
     ap.add_argument("--no-maps", action="store_true", help="no roughness node: lights, cameras and separator only "
-                    "(8 simulated 4 MP cameras and the maps do not fit in 24 GiB together)")
+                    "(8 simulated 4 MP cameras with the maps take ~21 GB)")
     args = ap.parse_args(argv)
     floor = wake_floor_ms()
     print(f"floor: a small message there and back between two idle processes (raw pyzmq): {floor} ms",
