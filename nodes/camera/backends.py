@@ -151,7 +151,8 @@ class SimBackend(CameraBackend):
         if truth is not None and truth.layout.n != layout.n:
             raise ValueError(f"the sim truth has {truth.layout.n} lights, the session's layout {layout.n}")
         self.rig = SimRig(start.session, self.camera_name, cam, layout, start.patterns, start.bit_depth,
-                          start.scene or {"name": "orange"}, sensor, truth, progress=progress)
+                          start.scene or {"name": "orange"}, sensor, truth, progress=progress,
+                          exposures=None if p.get("auto_exposure") else [float(t) for t in p.get("exposures") or []])
 
     def capture(self, state, settled_monotonic: float, exposure_s: float | None = None, bracket: int = 0) -> Shot:
         # a triggered exposure starts when the LEDs have settled, or when the state reached us if that was later

@@ -235,3 +235,23 @@ def test_a_rig_whose_photographs_are_all_kept_lets_its_renderings_go_and_photogr
     for p in patterns:
         again = second.photograph(0, 0, p, "parallel", exposure_s=0.01).astype(int)
         assert np.abs(again - other_exposure[p]).max() <= 1, p
+
+
+@pytest.mark.parametrize("exposures", [(0.05, 0.01), None])
+def test_an_hdr_rig_keeps_its_renderings_until_every_exposure_is_kept(monkeypatch, exposures):
+    """An HDR set: each light state at every exposure, all from the renderings (the first session's photographs
+    are what they always were); unknown exposures (automatic): the renderings stay."""
+    from lightstage.nodes.camera.sim import rig as rig_mod
+    from lightstage.nodes.camera.sim.rig import SensorParams, SimRig
+
+    monkeypatch.setattr(rig_mod, "_RENDERED", {})
+    monkeypatch.setattr(rig_mod, "_PHOTOGRAPHS", {})
+    patterns = list(SETS["isotropic"])
+    rig = SimRig("s1", "cam0", SimCamera(32, 24), even_layout(24), patterns, 16, {"name": "orange"},
+                 SensorParams(noise=False), exposures=exposures)
+    for i, p in enumerate(patterns):
+        for pol in ("cross", "parallel"):
+            for t in (0.05, 0.01):
+                assert rig.D is not None
+                rig.photograph(i, 0, p, pol, exposure_s=t)
+    assert (rig.D is None) == (exposures is not None)

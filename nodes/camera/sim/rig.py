@@ -105,8 +105,13 @@ class SimRig:
     """One session of one simulated camera."""
 
     def __init__(self, session: str, camera_name: str, camera: SimCamera, layout: Layout, patterns, bit_depth: int,
-                 scene: dict, sensor: SensorParams, truth: SimTruth | None = None, progress=None):
+                 scene: dict, sensor: SensorParams, truth: SimTruth | None = None, progress=None,
+                 exposures: tuple | None = ()):
+        """``exposures``: those each light state is photographed at (an HDR set; empty: the sensor's own;
+        None: not known in advance, automatic exposure), for when the renderings may go (see
+        :meth:`_release_renderings`)."""
         self.session = session
+        self.exposures = None if exposures is None else tuple(exposures) or (sensor.exposure_s,)
         self.camera_name = camera_name
         self.camera = camera
         self.layout = layout
@@ -189,7 +194,7 @@ class SimRig:
             img.flags.writeable = False  # shared by every session's Frame
             if sum(a.nbytes for a in _PHOTOGRAPHS.values()) + img.nbytes <= PHOTOGRAPHS_MAX_BYTES:
                 _PHOTOGRAPHS[key] = img
-                self._release_renderings(exposure_s)
+                self._release_renderings()
             return img
         parts = (self.session, self.camera_name, step, attempt) + ((bracket,) if bracket else ())
         rng = np.random.default_rng(seed_for(*parts))
@@ -197,14 +202,15 @@ class SimRig:
                       radiance_scale=s.radiance_scale, black_level=s.black_level, bit_depth=s.bit_depth,
                       e_per_dn=s.e_per_dn, read_noise_dn=s.read_noise_dn, rng=rng)
 
-    def _release_renderings(self, exposure_s: float) -> None:
-        """Once every pattern's photograph in both polarizations is kept, the program's renderings serve no
-        photograph of it any more: they go (at 4 MP ~0.45 GB a camera), and anything else (another exposure,
-        other levels) is rendered when taken, as for a program too large to render at once."""
-        if self.D is None or exposure_s != self.sensor.exposure_s:
+    def _release_renderings(self) -> None:
+        """Once every pattern's photograph in both polarizations at each of the session's exposures is kept,
+        the program's renderings serve no photograph of it any more: they go (at 4 MP ~0.45 GB a camera), and
+        anything else (other exposures, other levels) is rendered when taken, as for a program too large to
+        render at once (to within float32 rounding of the renderings: at most 1 DN)."""
+        if self.D is None or self.exposures is None:
             return
-        if all((self._rendered_key, p, pol, None, exposure_s, self.sensor) in _PHOTOGRAPHS
-               for p in self.program.patterns for pol in ("cross", "parallel")):
+        if all((self._rendered_key, p, pol, None, t, self.sensor) in _PHOTOGRAPHS
+               for p in self.program.patterns for pol in ("cross", "parallel") for t in self.exposures):
             _RENDERED[self._rendered_key] = (self.scene, None, None)
             self.D = self.S = None
             self._last = None
