@@ -102,7 +102,8 @@ COMMON_PARAMS: dict[str, Param] = {
                           minimum=1),
     "latest_hwm": Param("int", 2, "messages queued per latest-mode subscriber before old ones are dropped",
                         minimum=1),
-    "join_timeout_s": Param("float", 30.0, "how long a reliable publish waits for wired subscribers to join",
+    "join_timeout_s": Param("float", 30.0, "how long a reliable publish waits for wired subscribers to join, "
+                            "and the node, before it is ready, for its publishers to confirm its own joins",
                             minimum=0.0),
     "log_level": Param("str", "info", "lowest level logged", choices=("debug", "info", "warning", "error")),
 }
