@@ -10,6 +10,8 @@ from .spec import SPEC
 
 class CountingSink(NodeLogic):
     def on_start(self):
+        # tests of the wait for the publishers' confirmations start this node slowly on purpose (a camera opening)
+        time.sleep(float(os.environ.get("COUNTING_SINK_ON_START_DELAY_S", "0")))
         self.count = 0
         self.bad = 0
         self.bytes = 0

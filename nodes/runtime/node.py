@@ -513,7 +513,8 @@ class NodeRunner(Context):
             return
         unconfirmed = sorted(p for s in self.subs for p in s.unconfirmed)
         if unconfirmed:
-            if time.monotonic() - self.started < self.params["join_timeout_s"]:
+            # counted from the loop's start, not the process's: a long on_start (a camera opening) read nothing
+            if time.monotonic() - self._reading_since < self.params["join_timeout_s"]:
                 return
             self.log.error("node.join_unconfirmed",
                            "publishers never confirmed this node's subscriptions within "
@@ -595,6 +596,7 @@ class NodeRunner(Context):
         by_socket = {s.socket: s for s in self.subs}
         for s in self.subs:
             poller.register(s.socket, zmq.POLLIN)
+        self._reading_since = time.monotonic()  # the publishers' confirmations are read from here on
         self.publisher.service_joins()
         self._maybe_ready()
         while not self._stopping:

@@ -151,6 +151,17 @@ def test_a_respawned_subscriber_is_ready_only_once_its_publisher_has_taken_its_s
     assert "join_unconfirmed" not in la.output
 
 
+def test_a_long_on_start_does_not_count_against_the_wait_for_confirmations(launch, tmp_path):
+    """The sink's on_start takes 1.5 s, longer than its join_timeout_s of 1 s: its publisher's confirmation
+    waits unread meanwhile, so the wait starts when the node starts reading, and nothing is reported."""
+    text, summary = pubsub(tmp_path, count=20)
+    text = text.replace("summary_path:", "join_timeout_s: 1.0, summary_path:")
+    la = launch(text, env={"COUNTING_SINK_ON_START_DELAY_S": "1.5"})
+    assert la.wait(60) == 0, la.output[-3000:]
+    assert "join_unconfirmed" not in la.output, la.output[-3000:]
+    assert json.loads(summary.read_text())["count"] == 20
+
+
 def test_sigint_stops_every_node_within_2_s(launch, tmp_path):
     text, _ = pubsub(tmp_path, count=0, rate=100.0, exit_after=0)
     la = launch(text)
