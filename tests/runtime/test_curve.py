@@ -208,6 +208,23 @@ def test_keys_and_a_host_with_another_description_is_refused(tmp_path, run_dir):
     assert "did not join within 4 s" in first.stderr and "read a different launch description" in first.stderr
 
 
+def test_a_public_key_that_begins_with_a_dash_is_allowed_by_its_text(tmp_path):
+    """One Z85 key in 85 begins with '-' (CI drew one): argparse took it for an option and refused the
+    command. The key after the name is taken verbatim; a key of 40 characters outside Z85 is refused."""
+    public = next(p for p in (zmq.curve_keypair()[0].decode() for _ in range(100_000)) if p.startswith("-"))
+    env = dict(os.environ, LIGHTSTAGE_KEYS=str(tmp_path / "keys"))
+    allowed = cli("keys", "allow", "b", public, env=env)
+    assert allowed.returncode == 0, allowed.stderr
+    assert f"b  {public}" in cli("keys", "list", env=env).stdout
+    assert cli("keys", "allow", "c", "--", public, env=env).returncode == 0  # the usual '--' still works
+    not_z85 = cli("keys", "allow", "d", "~" * 40, env=env)
+    assert not_z85.returncode == 1 and "neither a host.key file nor a 40-character Z85" in not_z85.stderr
+    two = cli("keys", "allow", "d", public, public, env=env)
+    assert two.returncode == 1 and "takes one key after the host's name, got 2" in two.stderr
+    none = cli("keys", "allow", "d", env=env)
+    assert none.returncode == 1 and "got 0" in none.stderr
+
+
 def test_the_primary_measures_a_joined_hosts_clock_and_measures_it_again(tmp_path, monkeypatch):
     """The hosts channel on loopback: a host whose clock runs 3 ms ahead joins (over CURVE, with its host key),
     the primary measures the offset to within its uncertainty; the host's clock then jumps to 7 ms ahead and

@@ -25,6 +25,8 @@ import zmq.auth
 from lightstage.nodes.runtime.gate import KeyPair
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+# ZeroMQ's Z85 (RFC 32/Z85): a CURVE public key is 32 bytes as 40 of these characters.
+Z85_ALPHABET = frozenset("0123456789abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ.-:+=^!/*?&<>()[]{}@%$#")
 
 
 class KeysError(RuntimeError):
@@ -73,7 +75,7 @@ def allow(name: str, source: str, folder: Path | None = None) -> Path:
             raise KeysError(f"{source} is not a ZeroMQ certificate: {exc}") from None
         shutil.copyfile(source, target)
         return target
-    if len(source) != 40:
+    if len(source) != 40 or not set(source) <= Z85_ALPHABET:
         raise KeysError(f"{source!r} is neither a host.key file nor a 40-character Z85 public key")
     target.write_text(f"#   ZeroMQ CURVE Public Certificate of host {name}\nmetadata\ncurve\n"
                       f"    public-key = \"{source}\"\n")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 from lightstage.tools.launch import keys
 from .common import fail
 
@@ -14,9 +16,12 @@ def register(sub) -> None:
     i.add_argument("--force", action="store_true", help="replace an existing key pair")
     i.set_defaults(func=_init)
     verbs.add_parser("show", help="print this host's public key").set_defaults(func=_show)
-    a = verbs.add_parser("allow", help="trust another host's launcher")
+    a = verbs.add_parser("allow", help="trust another host's launcher", usage="%(prog)s [-h] name key")
     a.add_argument("name", help="the host's name in launch files")
-    a.add_argument("key", help="its host.key file, or its 40-character public key")
+    # A Z85 key may begin with '-' (one in 85 does), which argparse would take for an option: the key is
+    # whatever follows the name, verbatim.
+    a.add_argument("key", nargs=argparse.REMAINDER, metavar="key",
+                   help="its host.key file, or its 40-character public key (quoted: it holds shell characters)")
     a.set_defaults(func=_allow)
     verbs.add_parser("list", help="the hosts this one trusts").set_defaults(func=_list)
 
@@ -40,8 +45,10 @@ def _show(args) -> int:
 
 
 def _allow(args) -> int:
+    if len(args.key) != 1:
+        return fail(f"keys allow takes one key after the host's name, got {len(args.key)}: {args.key}")
     try:
-        path = keys.allow(args.name, args.key)
+        path = keys.allow(args.name, args.key[0])
     except keys.KeysError as exc:
         return fail(str(exc))
     print(f"host {args.name} allowed ({path})")
