@@ -1,6 +1,5 @@
 """The serial protocol and the DMX framing, byte for byte (pure functions)."""
 
-import os
 import struct
 
 import numpy as np
@@ -34,7 +33,8 @@ def test_frame_layout():
 def test_reader_resynchronises_after_garbage_and_counts_it():
     r = P.FrameReader()
     good = [P.encode_frame(P.ACK, i, struct.pack("<HB", i, 0)) for i in range(3)]
-    stream = os.urandom(50).replace(b"\x00", b"\x07") + good[0] + b"\x11\x22\x00" + good[1]
+    garbage = np.random.default_rng(3).bytes(50).replace(b"\x00", b"\x07")  # seeded: not a valid frame by chance
+    stream = garbage + good[0] + b"\x11\x22\x00" + good[1]
     bad = bytearray(good[2])
     bad[5] ^= 0xFF
     stream += bytes(bad)
