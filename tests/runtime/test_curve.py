@@ -17,6 +17,7 @@ from lightstage.nodes.runtime.transport import Counters, Publisher, SeqTracker, 
 from lightstage.nodes.runtime.wiring import SubWiring
 from lightstage.tools.launch import LaunchError, load
 from lightstage.tools.launch.graph import clocks_seen_from
+from lightstage.tools.console_screenshot import free_port
 from lightstage.tools.launch.hosts import HostPeer, clock_estimate
 from tests.conftest import ROOT
 
@@ -187,7 +188,7 @@ def test_keys_and_a_host_with_another_description_is_refused(tmp_path, run_dir):
     assert cli("keys", "allow", "b", public_b, env=env["a"]).returncode == 0  # by its text
     assert cli("keys", "allow", "a", str(tmp_path / "keys-a" / "host.key"), env=env["b"]).returncode == 0
     assert public_b in cli("keys", "list", env=env["a"]).stdout
-    port = 20000 + os.getpid() % 20000
+    port = free_port()  # (a pid-derived port could be an ephemeral port some socket holds)
     text = ("hosts:\n  a: {address: 127.0.0.1, port: %d}\n  b: {address: 127.0.0.1}\nnodes:\n"
             "  - {name: src, type: synthetic_source, params: {count: %d}}\n"
             "  - {name: sink, type: counting_sink, host: b}\n")
@@ -237,7 +238,7 @@ def test_the_primary_measures_a_joined_hosts_clock_and_measures_it_again(tmp_pat
     from lightstage.tools.launch import hosts as hosts_mod
     from lightstage.tools.launch.hosts import Rendezvous, description_digest
 
-    port = 20000 + (os.getpid() + 7) % 20000
+    port = free_port()
     path = tmp_path / "g.yaml"
     path.write_text("hosts:\n  a: {address: 127.0.0.1, port: %d}\n  b: {address: 127.0.0.1}\nnodes:\n"
                     "  - {name: sink, type: counting_sink, host: b}\n" % port)
