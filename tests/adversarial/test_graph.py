@@ -191,9 +191,10 @@ def test_forged_sequence_numbers(launch, tmp_path):
     wait_for(lambda: node(client, "separator")["stats"]["received"] > t0, timeout_s=5)  # Stats still come
 
 
-@case("graph", "100,000 frames of 100,000 unknown sessions", "every one counted (`unknown_session`), at most a few "
-      "dozen log lines (rate-limited per event, the rest counted in `log_suppressed`) instead of 100,000 ERROR lines")
+@case("graph", "20,000 frames of 20,000 unknown sessions", "every one counted (`unknown_session`), at most a few "
+      "dozen log lines (rate-limited per event, the rest counted in `log_suppressed`) instead of 20,000 ERROR lines")
 def test_unknown_session_flood(launch, tmp_path):
+    FLOOD = 20_000
     la, client = small_graph(launch, tmp_path, "separator.start_wait_s:=1.0")
     cam = node(client, "cam0")
     os.kill(cam["pid"], signal.SIGKILL)
@@ -201,16 +202,18 @@ def test_unknown_session_flood(launch, tmp_path):
     try:
         forger.wait_for_subscriber("cam0/frames")
         img = ({"field": "image", "dtype": "<u2", "shape": [1, 1]}, bytes(2))
-        for i in range(100_000):
+        # (20,000 rather than 100,000: the rate limit's window is time, and 20,000 already outlast its burst
+        # 2,000 times over; the flood took 22 s of the suite at 100,000)
+        for i in range(FLOOD):
             forger.send(header_frames("cam0/frames", "Frame", frame_body(step=i), source="cam0", seq=i,
                                       session=f"ghost{i}", buffers=[img]))
         extra = wait_for(lambda: (e := (node(client, "separator").get("stats") or {}).get("extra", {})).get(
-            "unknown_session", 0) >= 100_000 and e, timeout_s=120, poll_s=0.5)
+            "unknown_session", 0) >= FLOOD and e, timeout_s=120, poll_s=0.5)
     finally:
         forger.close()
     lines = [ln for ln in la.output.splitlines() if "separator.unknown_session" in ln]
     assert len(lines) < 60, f"{len(lines)} log lines"
-    assert extra["log_suppressed"]["separator.unknown_session"] >= 99_000
+    assert extra["log_suppressed"]["separator.unknown_session"] >= FLOOD - 60
 
 
 @case("graph", "tcp graph: a camera crashes and, during its respawn backoff, another process binds its port",
