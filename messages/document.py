@@ -23,6 +23,9 @@ from typing import Any
 
 import yaml
 
+#: libyaml's parser where PyYAML was built with it (its wheels are): the pure-Python one reads ~0.7 MB/s, so a
+#: hostile 10 MB value took 15 s to refuse
+PARSER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 PLAIN_TAGS = {f"tag:yaml.org,2002:{t}" for t in ("str", "int", "float", "bool", "null", "seq", "map")}
 _KIND = {yaml.MappingNode: "a mapping", yaml.SequenceNode: "a list", yaml.ScalarNode: "a value"}
 
@@ -34,12 +37,12 @@ class DocumentError(ValueError):
 def compose(text: str, where: str, *, max_depth: int = 32, max_nodes: int = 200_000) -> yaml.Node | None:
     """Parse ``text`` into YAML nodes after refusing aliases, odd tags, deep or huge documents."""
     try:
-        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+        for event in yaml.parse(text, Loader=PARSER):
             anchor = getattr(event, "anchor", None)
             if isinstance(event, yaml.AliasEvent) or anchor is not None:
                 raise DocumentError(f"{where}:{event.start_mark.line + 1}: YAML anchors and aliases are not allowed "
                                     f"(write the values out)")
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        root = yaml.compose(text, Loader=PARSER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = mark.line + 1 if mark else 1

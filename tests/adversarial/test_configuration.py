@@ -36,9 +36,10 @@ def folder(pristine, tmp_path):
 
 
 def edit(folder, fn):
-    m = yaml.safe_load((folder / "manifest.yaml").read_text())
+    # libyaml's loader and dumper: the pure-Python ones took 20 s over the 10 MB session id
+    m = yaml.load((folder / "manifest.yaml").read_text(), Loader=yaml.CSafeLoader)
     fn(m)
-    (folder / "manifest.yaml").write_text(yaml.safe_dump(m, sort_keys=False))
+    (folder / "manifest.yaml").write_text(yaml.dump(m, Dumper=yaml.CSafeDumper, sort_keys=False))
 
 
 def text_edit(folder, fn):
