@@ -472,14 +472,15 @@ def _store(out: dict, ti: int, vv: np.ndarray, res: dict, T: int, M: int, count:
             out.setdefault(k, np.empty((T, M, count) + tail))[ti] = val.reshape((M, count) + tail)
 
 
-def _forward_curves(program, layout, model, shadowing, count, rough, curves) -> list[dict]:
-    """Like :func:`_forward` for one (distribution, shadowing) and several Fresnel curves at once.
+def _forward_curves(program, layout, model, count, rough, variants) -> list[list[dict]]:
+    """Like :func:`_forward` for one distribution and several (shadowing, Fresnel curves) variants at once.
 
-    D and G do not depend on the Fresnel curve: they are evaluated once, and each
-    curve only multiplies by its F(v.h) / F(1) before decoding.
+    ``variants``: (shadowing, [(fresnel, ior), ...]) each; returns, per variant, one result per curve. The
+    geometry is made once per view angle, D G once per shadowing and F(v.h) / F(1) once per curve (they do not
+    depend on each other), and each member only multiplies the two before decoding.
     """
     T, M = len(THETA_DEG), len(rough)
-    outs = [{"v": np.empty((T, M, count, 3))} for _ in curves]
+    outs = [[{"v": np.empty((T, M, count, 3))} for _ in curves] for _, curves in variants]
     dirs = layout.directions
     for ti, th in enumerate(np.radians(THETA_DEG)):
         v, n = quadrature_geometry(th, count)
@@ -489,16 +490,19 @@ def _forward_curves(program, layout, model, shadowing, count, rough, curves) -> 
         n_v = np.sum(nn * vv, -1, keepdims=True)
         inv = 1.0 / np.sqrt(np.maximum(2.0 + 2.0 * v_l, 1e-12))  # 1 / |l + v|
         v_h = (1.0 + v_l) * inv
-        base = torrance_sparrow_cos(n_l, n_v, (n_l + n_v) * inv, v_h, np.repeat(rough, count)[:, None], model=model,
-                                    shadowing=shadowing, fresnel="flat")
-        for out, (fresnel, ior) in zip(outs, curves):
-            _store(out, ti, vv, _decoded(program, base * fresnel_factor(v_h, fresnel, ior)), T, M, count)
+        base = {sh: torrance_sparrow_cos(n_l, n_v, (n_l + n_v) * inv, v_h, np.repeat(rough, count)[:, None],
+                                         model=model, shadowing=sh, fresnel="flat") for sh in dict.fromkeys(
+                                             sh for sh, _ in variants)}
+        factor = {curve: fresnel_factor(v_h, *curve) for curve in dict.fromkeys(c for _, cs in variants for c in cs)}
+        for (sh, curves), row in zip(variants, outs):
+            for curve, out in zip(curves, row):
+                _store(out, ti, vv, _decoded(program, base[sh] * factor[curve]), T, M, count)
     return outs
 
 
 def build_lut(program: PatternProgram, layout, *, orientations: int = ORIENTATIONS, ior: float = DEFAULT_IOR,
               key: str = "") -> RoughnessLUT:
-    """Build every table for a compiled program on its layout (about ten seconds)."""
+    """Build every table for a compiled program on its layout (about five seconds on one core)."""
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         return _build_lut(program, layout, orientations=orientations, ior=ior, key=key)
 
@@ -545,18 +549,17 @@ def _family_tables(lut, program, layout, model) -> dict:
     renderer's shortcut, not a material: the albedo keeps the physical one);
     and the largest orientation scatter of g.
     """
-    columns = []  # per variant: the tables of every Fresnel member
-    for sh, shape in ROUGH_VARIANTS:
-        curves = [(fr if shape == "exact" or fr == "flat" else "schlick", ior) for fr, ior in FRESNEL_MEMBERS]
-        fwd = _forward_curves(program, layout, model, sh, FAMILY_ORIENTATIONS, FAMILY_ROUGH, curves)
-        columns.append([_member_tables(lut, f, FAMILY_ROUGH) for f in fwd])
+    variants = [(sh, [(fr if shape == "exact" or fr == "flat" else "schlick", ior) for fr, ior in FRESNEL_MEMBERS])
+                for sh, shape in ROUGH_VARIANTS]
+    fwd = _forward_curves(program, layout, model, FAMILY_ORIENTATIONS, FAMILY_ROUGH, variants)
+    columns = [[_member_tables(lut, f, FAMILY_ROUGH) for f in row] for row in fwd]  # per variant, every member
     grid = [[col[i] for col in columns] for i in range(len(FRESNEL_MEMBERS))]
     # The coarse quadrature's own error (up to ~6 % in m near m = 0.07) is measured on one reference member
     # against the full quadrature and removed from every member: the members differ by their model, not by
     # where their few lobes happened to fall among the LEDs.
     ref_f, ref_v = FRESNEL_MEMBERS.index(REFERENCE[1:]), ROUGH_VARIANTS.index((REFERENCE[0], "exact"))
-    fine = _member_tables(lut, _forward_curves(program, layout, model, REFERENCE[0], ORIENTATIONS, ROUGH,
-                                               [REFERENCE[1:]])[0], ROUGH)
+    fine = _member_tables(lut, _forward_curves(program, layout, model, ORIENTATIONS, ROUGH,
+                                               [(REFERENCE[0], [REFERENCE[1:]])])[0][0], ROUGH)
     coarse = grid[ref_f][ref_v]
     offset = {k: np.nan_to_num(fine[k] - coarse[k]) for k in ("rough", "shift", "A", "tail")}
     grid = [[{k: (t + offset[k] if k in offset else t) for k, t in m.items()} for m in row] for row in grid]
