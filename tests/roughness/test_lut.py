@@ -84,3 +84,21 @@ def test_anisotropic_tables(aniso):
     # an isotropic lobe (sigma1 = sigma2) maps to m1 ~ m2
     m1, m2 = lut.lookup_aniso(np.array([0.26]), np.array([0.262]), np.array([0.0]))
     assert m1[0] == pytest.approx(m2[0], rel=0.03)
+
+
+def test_family_variants_computed_together_equal_each_computed_alone(iso):
+    """The family's members share each view angle's geometry, D G per shadowing and F per curve: computed
+    together, every member is bit for bit what it is computed alone (no member takes another's factor)."""
+    prog, _ = iso
+    layout, rough = even_layout(), L.FAMILY_ROUGH[::6]
+    variants = [("vcavity", [("dielectric", 1.5), ("schlick", 3.5)]), ("smith", [("dielectric", 1.5)]),
+                ("none", [("flat", 1.5), ("dielectric", 17.0)])]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        together = L._forward_curves(prog, layout, "ggx", 6, rough, variants)
+        for (sh, curves), row in zip(variants, together):
+            for curve, got in zip(curves, row):
+                alone = L._forward_curves(prog, layout, "ggx", 6, rough, [(sh, [curve])])[0][0]
+                assert got.keys() == alone.keys()
+                for k in got:
+                    assert np.array_equal(got[k], alone[k], equal_nan=True), (sh, curve, k)
+    assert not np.array_equal(together[0][0]["A"], together[1][0]["A"])  # the shadowings do differ
