@@ -30,14 +30,23 @@ from __future__ import annotations
 import itertools
 import queue
 import secrets
+import struct
 import threading
 from dataclasses import dataclass
 
 import zmq
 from zmq.utils import z85
-from zmq.utils.monitor import parse_monitor_message
 
 ZAP_ENDPOINT = "inproc://zeromq.zap.01"
+
+
+def monitor_event(frames: list[bytes]) -> int:
+    """The event of a socket monitor's message (ZeroMQ's layout: a 16-bit event and a 32-bit value, native byte
+    order, then the endpoint). Read here rather than by ``zmq.utils.monitor``, which imports asyncio: 45 ms of
+    every node's start."""
+    return struct.unpack_from("=H", frames[0])[0]
+
+
 RELIABLE = b"lightstage-reliable"
 WATCH = b"lightstage-watch"
 CONTROL = b"lightstage-control"
@@ -191,10 +200,10 @@ class Gate:
     def _count_failures(self, pair: zmq.Socket, label: str) -> None:
         while True:
             try:
-                event = parse_monitor_message(pair.recv_multipart(zmq.NOBLOCK))
+                frames = pair.recv_multipart(zmq.NOBLOCK)
             except (zmq.Again, zmq.ZMQError):
                 return
-            if event["event"] & HANDSHAKE_FAILED:
+            if monitor_event(frames) & HANDSHAKE_FAILED:
                 with self._lock:
                     self.handshake_failures[label] = self.handshake_failures.get(label, 0) + 1
 
