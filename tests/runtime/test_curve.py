@@ -210,7 +210,7 @@ def test_keys_and_a_host_with_another_description_is_refused(tmp_path, run_dir):
 
 
 def test_a_public_key_that_begins_with_a_dash_is_allowed_by_its_text(tmp_path):
-    """One Z85 key in 85 begins with '-' (CI drew one): argparse took it for an option and refused the
+    """About one Z85 key in 82 begins with '-' (CI drew one): argparse took it for an option and refused the
     command. The key after the name is taken verbatim; a key of 40 characters outside Z85 is refused."""
     public = next(p for p in (zmq.curve_keypair()[0].decode() for _ in range(100_000)) if p.startswith("-"))
     env = dict(os.environ, LIGHTSTAGE_KEYS=str(tmp_path / "keys"))

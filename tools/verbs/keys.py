@@ -18,7 +18,7 @@ def register(sub) -> None:
     verbs.add_parser("show", help="print this host's public key").set_defaults(func=_show)
     a = verbs.add_parser("allow", help="trust another host's launcher", usage="%(prog)s [-h] name key")
     a.add_argument("name", help="the host's name in launch files")
-    # A Z85 key may begin with '-' (one in 85 does), which argparse would take for an option: the key is
+    # A Z85 key may begin with '-' (about one in 82 does), which argparse would take for an option: the key is
     # whatever follows the name, verbatim.
     a.add_argument("key", nargs=argparse.REMAINDER, metavar="key",
                    help="its host.key file, or its 40-character public key (quoted: it holds shell characters)")
