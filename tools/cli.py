@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 VERBS = ["launch", "node", "topic", "keys", "capture", "bag", "console", "process", "batch", "render", "report",
@@ -28,8 +29,18 @@ def _version() -> str:
         return "source"
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse, but a value that begins with a negative number is a value (``--eye -0.34,0.12,0.93``): plain
+    argparse knows only lone numbers (``-0.34``) and took a list for an unknown option ("expected one
+    argument"). No option of ours begins with a digit. Sub-commands' parsers are of this class too."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="lightstage", description=__doc__.split("\n\n")[0],
+    parser = Parser(prog="lightstage", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"lightstage {_version()}")
     sub = parser.add_subparsers(dest="noun", metavar="COMMAND")

@@ -44,6 +44,20 @@ def test_init_writes_a_rig_file_and_refuses_to_overwrite(rigs):
     assert np.allclose(b.directions, r.directions)
 
 
+def test_a_camera_position_with_a_negative_coordinate_is_a_value_not_an_option(tmp_path):
+    """`--eye -0.34,0.12,0.93` (a camera left of the centre): argparse took the list for an unknown option
+    ("expected one argument") and the README had to write `--eye=-0.34,...`."""
+    rig = tmp_path / "left.yaml"
+    cli("calibrate", "init", rig, "--layout", "even:60", "--camera", "cam1", "--eye", "-0.34,0.12,0.93")
+    eye = load_rig(rig).cameras["cam1"].pose_matrix[:3, 3]
+    assert np.allclose(eye, [-0.34, 0.12, 0.93])
+    from lightstage.tools.cli import build_parser
+    args = build_parser().parse_args(["render", "maps", "--direction", "-0.3,-0.2,0.9"])
+    assert args.direction == "-0.3,-0.2,0.9"
+    with pytest.raises(SystemExit):  # an option that is not one is still refused
+        build_parser().parse_args(["render", "maps", "--direction", "--nonsense"])
+
+
 def test_cameras_through_a_graph(launch, rigs, tmp_path):
     """Five board views captured, recorded, split off and solved: the rig file gets the measured camera."""
     rig, truth = rigs
