@@ -195,6 +195,26 @@ def test_yaml_syntax_error_and_undeclared_arg(tmp_path):
     assert f"{path}:4: $(arg n) refers to an undeclared argument" in problems[0]
 
 
+def test_an_argument_whose_value_is_refused_is_reported_once_not_as_undeclared_at_each_use(tmp_path):
+    """`resolution:=abc` for an int argument used twice: one problem, the refusal; its uses used to add
+    "refers to an undeclared argument", of an argument the file does declare."""
+    path = write(tmp_path, "g.yaml", """\
+        args:
+          width: {default: 32, type: int}
+          mode: {default: a, type: str, choices: [a, b]}
+        nodes:
+          - name: src
+            type: synthetic_source
+            params: {width: $(arg width), height: $(arg width), pattern: $(arg mode)}
+        """)
+    for override, refusal in (("width:=abc", "argument 'width' expects int, given value is str 'abc'"),
+                              ("mode:=c", "argument 'mode' must be one of ['a', 'b'], got 'c'")):
+        with pytest.raises(LaunchError) as exc:
+            load(path, [override])
+        problems = str(exc.value)
+        assert refusal in problems and "undeclared" not in problems, problems
+
+
 def test_required_arg_and_include_cycle(tmp_path):
     problems, _ = problems_of(tmp_path, """\
         args:

@@ -122,6 +122,7 @@ class _Ctx:
     def __init__(self, file: Path, problems: list[str]):
         self.file = file
         self.problems = problems
+        self.refused_args: set[str] = set()  # declared, but their value was refused (and that was reported)
 
     def err(self, node: yaml.Node | None, msg: str) -> None:
         line = node.start_mark.line + 1 if node is not None else 1
@@ -208,6 +209,8 @@ def _substitute(ctx: _Ctx, node: yaml.Node, value: Any, args: dict, dirname: str
 
 
 def _lookup_arg(ctx: _Ctx, node: yaml.Node, name: str, args: dict) -> Any:
+    if name in ctx.refused_args:
+        return ""  # its refusal is the problem to report, not each of its uses
     if name not in args:
         ctx.err(node, f"$(arg {name}) refers to an undeclared argument (declared: {', '.join(sorted(args)) or 'none'})")
         return ""
@@ -400,6 +403,7 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
     for name, (kn, spec_node) in m.items():
         sm = _mapping(ctx, spec_node, f"arg {name!r}")
         if sm is None:
+            ctx.refused_args.add(name)
             continue
         _check_keys(ctx, sm, {"default", "type", "help", "choices"}, f"arg {name!r}")
         typ = "str"
@@ -407,6 +411,7 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
             typ = _to_python(sm["type"][1])
             if typ not in ARG_TYPES:
                 ctx.err(sm["type"][1], f"arg {name!r}: type must be one of {', '.join(ARG_TYPES)}, got {typ!r}")
+                ctx.refused_args.add(name)
                 continue
         want = ARG_TYPES[typ]
         if name in given:
@@ -415,6 +420,7 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
             value, where = _to_python(sm["default"][1]), "default"
         else:
             ctx.err(kn, f"argument {name!r} is required (no default); pass {name}:=VALUE")
+            ctx.refused_args.add(name)
             continue
         if want is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
@@ -422,11 +428,13 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
             value = str(value)  # scene:=1 means the string "1" for a str argument
         if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
             ctx.err(kn, f"argument {name!r} expects {typ}, {where} is {type(value).__name__} {value!r}")
+            ctx.refused_args.add(name)
             continue
         if "choices" in sm:
             choices = _to_python(sm["choices"][1])
             if isinstance(choices, list) and value not in choices:
                 ctx.err(kn, f"argument {name!r} must be one of {choices}, got {value!r}")
+                ctx.refused_args.add(name)
                 continue
         declared[name] = value
     for name in given:
