@@ -214,6 +214,9 @@ def test_a_public_key_that_begins_with_a_dash_is_allowed_by_its_text(tmp_path):
     command. The key after the name is taken verbatim; a key of 40 characters outside Z85 is refused."""
     public = next(p for p in (zmq.curve_keypair()[0].decode() for _ in range(100_000)) if p.startswith("-"))
     env = dict(os.environ, LIGHTSTAGE_KEYS=str(tmp_path / "keys"))
+    mangled = cli("keys", "allow", "b", public[:20], env=env)  # what an unquoted key's '$' or '&' leaves
+    assert mangled.returncode == 1 and "in single quotes" in mangled.stderr
+    assert not (tmp_path / "keys").exists(), "a refused key makes no folder"
     allowed = cli("keys", "allow", "b", public, env=env)
     assert allowed.returncode == 0, allowed.stderr
     assert f"b  {public}" in cli("keys", "list", env=env).stdout

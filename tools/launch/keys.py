@@ -65,18 +65,22 @@ def allow(name: str, source: str, folder: Path | None = None) -> Path:
     """Allow host ``name``: ``source`` is its ``host.key`` file or its public key's 40 Z85 characters."""
     if not NAME_RE.match(name):
         raise KeysError(f"host name {name!r} must be a letter or _ followed by letters, digits or _")
-    folder = folder or keys_dir()
-    (folder / "allowed").mkdir(parents=True, exist_ok=True)
-    target = folder / "allowed" / f"{name}.key"
-    if Path(source).is_file():
+    is_file = Path(source).is_file()
+    if is_file:
         try:
-            public, _ = zmq.auth.load_certificate(source)
+            zmq.auth.load_certificate(source)
         except (ValueError, OSError) as exc:
             raise KeysError(f"{source} is not a ZeroMQ certificate: {exc}") from None
+    elif len(source) != 40 or not set(source) <= Z85_ALPHABET:
+        raise KeysError(f"{source!r} is neither a host.key file nor a 40-character Z85 public key (what "
+                        f"`lightstage keys show` prints there; in single quotes: the shell takes some of its "
+                        f"characters, such as $ & ( ) < >)")
+    folder = folder or keys_dir()  # made only for a key that will go in it
+    (folder / "allowed").mkdir(parents=True, exist_ok=True)
+    target = folder / "allowed" / f"{name}.key"
+    if is_file:
         shutil.copyfile(source, target)
         return target
-    if len(source) != 40 or not set(source) <= Z85_ALPHABET:
-        raise KeysError(f"{source!r} is neither a host.key file nor a 40-character Z85 public key")
     target.write_text(f"#   ZeroMQ CURVE Public Certificate of host {name}\nmetadata\ncurve\n"
                       f"    public-key = \"{source}\"\n")
     zmq.auth.load_certificate(str(target))  # what we wrote must read back
