@@ -41,7 +41,7 @@ import zmq
 
 from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, decode, decode_raw, encode, frames_nbytes
 from .gate import RELIABLE, WATCH, Gate, KeyPair, curve_client, curve_server
-from .wiring import SubWiring, join_confirmation, join_topic, parse_confirmation, parse_join
+from .wiring import JOIN_PREFIX, SubWiring, join_confirmation, join_topic, parse_confirmation, parse_join
 
 MAX_SUBSCRIPTION_BYTES = 64 << 10  # a topic name or join marker is far shorter
 MAX_GAP = 1 << 32  # a larger jump in one publisher's sequence numbers is no loss but a forgery or a bug
@@ -349,9 +349,9 @@ class Subscription:
         for endpoint, publisher in sorted({e: p for p, e in wiring.publishers.items()}.items()):
             self._connect(endpoint, endpoint_owner=publisher)
         if self.mode == "reliable":
-            # after the connects: ZeroMQ gives a new connection the subscriptions made so far (in byte order,
-            # which would put a marker's NUL first), then later ones in order, so each publisher has the
-            # topics before it sees (and confirms) the markers
+            # after the topics: a publisher must have them before it sees (and confirms) the markers. ZeroMQ
+            # gives a connection the subscriptions made so far in byte order, in which markers come last
+            # (wiring.JOIN_PREFIX), and later ones in order
             for topic in sorted(self.topics):
                 self.socket.subscribe(join_topic(subscriber, topic))
 
@@ -399,7 +399,7 @@ class Subscription:
 
     def _confirmation(self, frames) -> bool:
         """A publisher's confirmation of our join (no message: not counted, not handled)."""
-        if len(frames) != 2 or frames[0].bytes[:1] != b"\0":  # a topic never starts with NUL
+        if len(frames) != 2 or not frames[0].bytes.startswith(JOIN_PREFIX):  # a topic never does
             return False
         parsed = parse_confirmation([f.bytes for f in frames])
         if parsed is not None and parsed[0] == self.subscriber:

@@ -94,13 +94,15 @@ class Wiring:
         return cls.from_dict(json.loads(text))
 
 
-def join_topic(subscriber: str, topic: str) -> bytes:
-    """The marker subscription a subscriber adds so a publisher knows who joined.
+#: What every join marker starts with: 0xFF, a byte UTF-8 never holds, so a marker never matches a topic; and the
+#: highest byte, so ZeroMQ, which hands a publisher a subscriber's subscriptions in byte order when they connect
+#: (again, after a publisher restarts), hands it the markers after the topics they stand for.
+JOIN_PREFIX = b"\xffjoin\0"
 
-    It starts with a NUL byte, which no topic name contains, so it never
-    matches a real message.
-    """
-    return b"\0join\0" + subscriber.encode() + b"\0" + topic.encode()
+
+def join_topic(subscriber: str, topic: str) -> bytes:
+    """The marker subscription a subscriber adds so a publisher knows who joined (see :data:`JOIN_PREFIX`)."""
+    return JOIN_PREFIX + subscriber.encode() + b"\0" + topic.encode()
 
 
 def join_confirmation(marker: bytes, source: str) -> list[bytes]:
@@ -113,7 +115,7 @@ def join_confirmation(marker: bytes, source: str) -> list[bytes]:
 
 def parse_confirmation(frames: list[bytes]) -> tuple[str, str, str] | None:
     """``(subscriber, topic, source)`` of a join confirmation, or None for any other message."""
-    if len(frames) != 2 or not frames[0].startswith(b"\0join\0"):
+    if len(frames) != 2 or not frames[0].startswith(JOIN_PREFIX):
         return None
     parsed = parse_join(b"\1" + frames[0])
     if parsed is None:
@@ -126,9 +128,9 @@ def parse_confirmation(frames: list[bytes]) -> tuple[str, str, str] | None:
 
 def parse_join(sub_msg: bytes) -> tuple[bool, str, str] | None:
     """Parse an XPUB subscription message; ``(subscribed, subscriber, topic)`` or None."""
-    if len(sub_msg) < 2 or sub_msg[0] not in (0, 1) or not sub_msg[1:].startswith(b"\0join\0"):
+    if len(sub_msg) < 2 or sub_msg[0] not in (0, 1) or not sub_msg[1:].startswith(JOIN_PREFIX):
         return None
-    rest = sub_msg[1 + len(b"\0join\0"):]
+    rest = sub_msg[1 + len(JOIN_PREFIX):]
     subscriber, sep, topic = rest.partition(b"\0")
     if not sep:
         return None

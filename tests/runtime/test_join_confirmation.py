@@ -79,21 +79,39 @@ def test_a_join_is_confirmed_to_its_subscriber_alone_once_the_publisher_has_read
         ctx.destroy(0)
 
 
-def test_a_publisher_sees_a_subscribers_topics_before_its_join_markers(tmp_path):
-    """A marker confirms the subscriptions before it; ZeroMQ hands a new connection those made before the connect
-    in byte order (a marker's NUL first), so the markers must be made after it."""
+def test_a_publisher_sees_a_subscribers_topics_before_its_join_markers_and_again_after_it_restarts(tmp_path):
+    """A marker confirms the subscriptions before it. ZeroMQ hands a connection the subscriptions made before it
+    in byte order, and hands them all again when the publisher restarts (the SUB reconnects): with markers that
+    began with NUL, a restarted publisher saw the markers first and could confirm a join whose topics it did not
+    have yet; they now begin with the highest byte (wiring.JOIN_PREFIX)."""
     ctx = zmq.Context()
     try:
-        xpub = ctx.socket(zmq.XPUB)
-        xpub.setsockopt(zmq.XPUB_VERBOSE, 1)
-        xpub.bind(f"ipc://{tmp_path}/x")
+        def xpub():
+            x = ctx.socket(zmq.XPUB)
+            x.setsockopt(zmq.XPUB_VERBOSE, 1)
+            x.bind(f"ipc://{tmp_path}/x")
+            return x
+
+        def subscriptions(x, sub):
+            seen = []
+            deadline = time.monotonic() + 10
+            while len(seen) < 4 and time.monotonic() < deadline:
+                sub.socket.poll(10)  # the SUB's own socket reconnects when it is used, as a node's loop does
+                while len(seen) < 4 and x.poll(10):
+                    seen.append(x.recv())
+            return seen
+
+        markers = [b"\1" + join_topic("me", t) for t in ("a", "b")]
+        x = xpub()
         sub = Subscription(ctx, SubWiring("in", ["b", "a"], "reliable", publishers={"p": f"ipc://{tmp_path}/x"}),
                            subscriber="me", hwm=10, counters=Counters(), tracker=SeqTracker())
-        seen = []
-        while len(seen) < 4 and xpub.poll(2000):
-            seen.append(xpub.recv())
-        assert sorted(seen[:2]) == [b"\1a", b"\1b"] and sorted(seen[2:]) == [b"\1" + join_topic("me", t)
-                                                                             for t in ("a", "b")], seen
+        first = subscriptions(x, sub)
+        assert sorted(first[:2]) == [b"\1a", b"\1b"] and sorted(first[2:]) == markers, first
+        x.close(0)
+        time.sleep(0.2)
+        x = xpub()  # the publisher restarted at its endpoint
+        again = subscriptions(x, sub)
+        assert again[:2] == [b"\1a", b"\1b"] and again[2:] == markers, again
         sub.close()
     finally:
         ctx.destroy(0)
