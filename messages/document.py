@@ -35,13 +35,28 @@ class DocumentError(ValueError):
 
 
 def compose(text: str, where: str, *, max_depth: int = 32, max_nodes: int = 200_000) -> yaml.Node | None:
-    """Parse ``text`` into YAML nodes after refusing aliases, odd tags, deep or huge documents."""
+    """Parse ``text`` into YAML nodes after refusing aliases, odd tags, deep or huge documents.
+
+    Aliases, depth and size are refused from the parser's events, as they stream, before any node is made: a
+    10 MB list of 5 million values took 45 s and 1.9 GB to refuse once it was composed.
+    """
     try:
+        depth = count = 0
         for event in yaml.parse(text, Loader=PARSER):
             anchor = getattr(event, "anchor", None)
             if isinstance(event, yaml.AliasEvent) or anchor is not None:
                 raise DocumentError(f"{where}:{event.start_mark.line + 1}: YAML anchors and aliases are not allowed "
                                     f"(write the values out)")
+            if isinstance(event, (yaml.ScalarEvent, yaml.CollectionStartEvent)):
+                count += 1
+                if depth + 1 > max_depth:  # the top value is at depth 1
+                    raise DocumentError(f"{where}:{event.start_mark.line + 1}: nested deeper than {max_depth} levels")
+                if count > max_nodes:
+                    raise DocumentError(f"{where}: more than {max_nodes} values")
+                if isinstance(event, yaml.CollectionStartEvent):
+                    depth += 1
+            elif isinstance(event, yaml.CollectionEndEvent):
+                depth -= 1
         root = yaml.compose(text, Loader=PARSER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
@@ -49,21 +64,15 @@ def compose(text: str, where: str, *, max_depth: int = 32, max_nodes: int = 200_
         raise DocumentError(f"{where}:{line}: not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
     if root is None:
         return None
-    count = 0
-    stack = [(root, 1)]
+    stack = [root]
     while stack:
-        node, depth = stack.pop()
-        count += 1
-        if depth > max_depth:
-            raise DocumentError(f"{where}:{line_of(node)}: nested deeper than {max_depth} levels")
-        if count > max_nodes:
-            raise DocumentError(f"{where}: more than {max_nodes} values")
+        node = stack.pop()
         if node.tag not in PLAIN_TAGS:
             raise DocumentError(f"{where}:{line_of(node)}: tag {node.tag!r} is not allowed (plain YAML values only)")
         if isinstance(node, yaml.MappingNode):
-            stack.extend((n, depth + 1) for pair in node.value for n in pair)
+            stack.extend(n for pair in node.value for n in pair)
         elif isinstance(node, yaml.SequenceNode):
-            stack.extend((n, depth + 1) for n in node.value)
+            stack.extend(node.value)
     return root
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -16,9 +17,17 @@ from tests.conftest import ROOT
 from tests.offline.test_offline import sim_folder
 
 
-def cli(*args, timeout=60):
+#: The address space a refusal of a hostile manifest may take: composing a 5-million-value list took 1.9 GB
+#: (a MemoryError here); the refusal takes ~60 MB of memory, most of it the interpreter and numpy.
+REFUSAL_ADDRESS_SPACE = 1 << 30
+
+
+def cli(*args, timeout=60, address_space=None):
+    def limit():
+        if address_space:
+            resource.setrlimit(resource.RLIMIT_AS, (address_space, address_space))
     return subprocess.run([sys.executable, "-m", "lightstage.tools.cli", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout)
+                          timeout=timeout, preexec_fn=limit)
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +126,10 @@ MANIFESTS = {
                    lambda f: text_edit(f, lambda t: t.replace("scene:\n  name: sphere",
                                                               "scene: !!python/object/apply:os.system ['true']")),
                    "tag 'tag:yaml.org,2002:python/object/apply:os.system' is not allowed"),
+    "five_million_values": ("`scene:` a flow list of 5 million values (10 MB)",
+                            lambda f: text_edit(f, lambda t: t.replace("scene:\n  name: sphere",
+                                                                       "scene: [" + "1," * 5_000_000 + "1]")),
+                            "more than 200000 values"),  # refused as the parser streams (it took 45 s, 1.9 GB)
     "session_of_10_mb": ("a session id of 10 MB", lambda f: edit(f, lambda m: m.update(session="s" * (10 << 20))),
                          "session: session id 'sss"),
     "garbage_exr": ("a frame file that is an `.exr` of random bytes",
@@ -140,7 +153,7 @@ MANIFESTS = {
 PATH_CASES = {"session_escapes_the_output_folder", "camera_escapes_the_output_folder", "frame_file_outside_the_folder"}
 for _id, (_input, _, _msg) in MANIFESTS.items():
     add(f"manifest_{_id}", "paths" if _id in PATH_CASES else "configuration", f"`lightstage process` with {_input}",
-        f"exit 2: \"…{_msg}…\"; no maps written")
+        f"exit 2: \"…{_msg}…\"; no maps written; within 1 GiB of address space")
 
 
 @pytest.mark.parametrize("cid", list(MANIFESTS))
@@ -148,7 +161,7 @@ def test_manifest(cid, folder, tmp_path):
     _, mutate, message = MANIFESTS[cid]
     mutate(folder)
     out = tmp_path / "maps"
-    proc = cli("process", str(folder), "--out", str(out), timeout=60)
+    proc = cli("process", str(folder), "--out", str(out), timeout=60, address_space=REFUSAL_ADDRESS_SPACE)
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert message in proc.stderr, proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr
