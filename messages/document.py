@@ -61,7 +61,11 @@ def compose(text: str, where: str, *, max_depth: int = 32, max_nodes: int = 200_
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = mark.line + 1 if mark else 1
-        raise DocumentError(f"{where}:{line}: not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
+        problem = getattr(exc, "problem", None) or exc
+        lines = text.split("\n")
+        if mark and mark.line < len(lines) and lines[mark.line][mark.column:mark.column + 1] == "\t":
+            problem = f"{problem} (a tab: YAML indents with spaces)"  # libyaml does not say which character
+        raise DocumentError(f"{where}:{line}: not valid YAML: {problem}") from None
     if root is None:
         return None
     stack = [root]

@@ -186,6 +186,8 @@ def test_yaml_syntax_error_and_undeclared_arg(tmp_path):
     problems, path = problems_of(tmp_path, "nodes:\n  - name: [unclosed\n")
     assert problems[0].startswith(f"{path}:")
     assert "not valid YAML" in problems[0]
+    problems, path = problems_of(tmp_path, "nodes:\n\t- name: a\n")  # libyaml does not name the character
+    assert f"{path}:2: not valid YAML" in problems[0] and "(a tab: YAML indents with spaces)" in problems[0]
     problems, path = problems_of(tmp_path, """\
         nodes:
           - name: src
