@@ -289,3 +289,19 @@ def test_an_attached_graph_topic_cannot_be_published_here_too(tmp_path):
         """)
     with pytest.raises(LaunchError, match="publishes 'frames', which the attached graph live1 publishes already"):
         build(load(path), attach=attached())
+
+
+def test_tcp_ports_for_nodes_are_free_distinct_and_below_the_ephemeral_range():
+    """A port the kernel hands out for port 0 can become an outgoing connection's local port before the node
+    binds it (CI: a joined host's node refused with EADDRINUSE, the graph never ready); ports below the
+    ephemeral range are never handed to anyone who did not ask for them by number."""
+    import socket
+
+    from lightstage.tools.launch.graph import _ephemeral_low, free_tcp_port
+
+    low = _ephemeral_low()
+    ports = [free_tcp_port("127.0.0.1") for _ in range(200)]
+    assert len(set(ports)) == len(ports) and all(1024 <= p < low for p in ports)
+    for p in ports[:20]:  # and free: a node can bind each
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", p))

@@ -230,9 +230,42 @@ def build(desc: LaunchDescription, attach: AttachedGraph | None = None) -> Graph
     return Graph(description=desc, nodes=gnodes, topics=topics, attached=attach)
 
 
-def _free_tcp_port(host: str) -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
+#: Ports handed out by this process (a probe's socket is closed, so the kernel would not keep two apart).
+_handed_out: set[tuple[str, int]] = set()
+
+
+def _ephemeral_low() -> int:
+    """The first port of the kernel's ephemeral range (Linux; 32768, its default, where it cannot be read)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def free_tcp_port(address: str) -> int:
+    """A tcp port on ``address`` that nothing holds, for a node to bind a moment later.
+
+    Taken below the kernel's ephemeral range: a port from it (what binding port 0 gives) can become the local
+    port of any outgoing connection on the host before the node binds it (seen: a joined host's recorder
+    refused with EADDRINUSE, and a node on a joined host cannot be moved, so the graph never got ready). The
+    kernel never gives a port below that range to anyone who did not ask for it by number.
+    """
+    high = _ephemeral_low()
+    low = max(1024, high - 22768)
+    rng = secrets.SystemRandom()
+    for _ in range(1000):
+        port = rng.randrange(low, high)
+        if (address, port) in _handed_out:
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((address, port))
+            except OSError:
+                continue  # held (or lingering) there
+        _handed_out.add((address, port))
+        return port
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # that range is full: the kernel's choice
+        s.bind((address, 0))
         return s.getsockname()[1]
 
 
@@ -249,7 +282,7 @@ def assign_endpoints(graph: Graph, graph_id: str | None = None, hosts: dict | No
     graph.run_dir = str(run_dir)
     desc = graph.description
     remote = {name: eps for peer in (hosts or {}).values() for name, eps in peer.binds.items()}
-    graph.control = (f"tcp://{desc.hosts[desc.primary].address}:{_free_tcp_port(desc.hosts[desc.primary].address)}"
+    graph.control = (f"tcp://{desc.hosts[desc.primary].address}:{free_tcp_port(desc.hosts[desc.primary].address)}"
                      if desc.hosts else f"ipc://{run_dir}/control")
     graph.query = f"ipc://{run_dir}/query"
     binds = {name: remote.get(name) or new_endpoints(graph, name) for name in graph.nodes}
@@ -318,9 +351,9 @@ def new_endpoints(graph: Graph, name: str, attempt: int = 0) -> dict[str, str]:
     desc = graph.description
     if desc.hosts:  # this host's nodes (the others choose their own)
         address = desc.hosts[desc.host_of(graph.nodes[name].decl)].address
-        return {mode: f"tcp://{address}:{_free_tcp_port(address)}" for mode in ("reliable", "lossy")}
+        return {mode: f"tcp://{address}:{free_tcp_port(address)}" for mode in ("reliable", "lossy")}
     if desc.transport == "tcp":
-        return {mode: f"tcp://{desc.host}:{_free_tcp_port(desc.host)}" for mode in ("reliable", "lossy")}
+        return {mode: f"tcp://{desc.host}:{free_tcp_port(desc.host)}" for mode in ("reliable", "lossy")}
     stem = name.replace("/", ".") + (f".{attempt}" if attempt else "")
     return {"reliable": f"ipc://{graph.run_dir}/{stem}.r", "lossy": f"ipc://{graph.run_dir}/{stem}.l"}
 

@@ -39,6 +39,7 @@ from lightstage.messages.control import (HOSTS_TOPIC, TO_HOST, TO_PRIMARY, Clock
 from lightstage.messages.wire import DecodeError, new_pub_id
 from lightstage.nodes.runtime.gate import HANDSHAKE_FAILED, HOSTS, Gate, KeyPair, curve_client, curve_server
 from lightstage.nodes.runtime.transport import tcp_link_settings
+from .graph import free_tcp_port
 from .parse import LaunchDescription
 
 CLOCK_PROBES = 16
@@ -333,13 +334,7 @@ class Rendezvous:
 # ------------------------------------------------------------------ the other hosts' launcher
 
 def free_endpoints(address: str) -> dict[str, str]:
-    import socket
-    out = {}
-    for kind in ("reliable", "lossy"):
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.bind((address, 0))
-            out[kind] = f"tcp://{address}:{s.getsockname()[1]}"
-    return out
+    return {kind: f"tcp://{address}:{free_tcp_port(address)}" for kind in ("reliable", "lossy")}
 
 
 class HostLauncher:
