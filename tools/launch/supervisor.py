@@ -346,6 +346,12 @@ class Supervisor:
             elif isinstance(msg, NodeBye):
                 np_.ready = False
             elif isinstance(msg, BindFailed):
+                if isinstance(np_.proc, RemoteProcess):  # its host chose its endpoints: it cannot be moved
+                    say("bind_failed", f"node {np_.name} cannot bind {msg.endpoint} ({msg.error}) on its host, "
+                        f"which chose that endpoint; the graph cannot be ready without it: stopping (launch again)",
+                        "error", node=np_.name)
+                    self.request_stop(f"node {np_.name} cannot bind {msg.endpoint}", code=1)
+                    continue
                 np_.rebind = True
                 say("rebind", f"node {np_.name} cannot bind {msg.endpoint} ({msg.error}); moving it to a new endpoint",
                     "warning", node=np_.name)
