@@ -21,12 +21,13 @@ import shutil
 from pathlib import Path
 
 import zmq.auth
+from zmq.utils import z85
 
 from lightstage.nodes.runtime.gate import KeyPair
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-# ZeroMQ's Z85 (RFC 32/Z85): a CURVE public key is 32 bytes as 40 of these characters.
-Z85_ALPHABET = frozenset("0123456789abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ.-:+=^!/*?&<>()[]{}@%$#")
+#: ZeroMQ's Z85 alphabet (RFC 32/Z85): a CURVE public key is 32 bytes as 40 of these characters.
+Z85_ALPHABET = frozenset(z85.Z85CHARS.decode())
 
 
 class KeysError(RuntimeError):

@@ -403,7 +403,6 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
     for name, (kn, spec_node) in m.items():
         sm = _mapping(ctx, spec_node, f"arg {name!r}")
         if sm is None:
-            ctx.refused_args.add(name)
             continue
         _check_keys(ctx, sm, {"default", "type", "help", "choices"}, f"arg {name!r}")
         typ = "str"
@@ -411,7 +410,6 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
             typ = _to_python(sm["type"][1])
             if typ not in ARG_TYPES:
                 ctx.err(sm["type"][1], f"arg {name!r}: type must be one of {', '.join(ARG_TYPES)}, got {typ!r}")
-                ctx.refused_args.add(name)
                 continue
         want = ARG_TYPES[typ]
         if name in given:
@@ -420,7 +418,6 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
             value, where = _to_python(sm["default"][1]), "default"
         else:
             ctx.err(kn, f"argument {name!r} is required (no default); pass {name}:=VALUE")
-            ctx.refused_args.add(name)
             continue
         if want is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
@@ -428,15 +425,14 @@ def _parse_args(ctx: _Ctx, entry, given: dict, top: bool) -> dict[str, Any]:
             value = str(value)  # scene:=1 means the string "1" for a str argument
         if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
             ctx.err(kn, f"argument {name!r} expects {typ}, {where} is {type(value).__name__} {value!r}")
-            ctx.refused_args.add(name)
             continue
         if "choices" in sm:
             choices = _to_python(sm["choices"][1])
             if isinstance(choices, list) and value not in choices:
                 ctx.err(kn, f"argument {name!r} must be one of {choices}, got {value!r}")
-                ctx.refused_args.add(name)
                 continue
         declared[name] = value
+    ctx.refused_args = set(m) - set(declared)  # each one skipped above was reported
     for name in given:
         if name not in m:
             ctx.problems.append(f"{ctx.file}:{_line(vnode)}: unknown argument {name!r} "
