@@ -15,7 +15,7 @@ message             direction   meaning
 ``NodeHello``       node ->     I am up: name, pid, the token of my wiring, endpoints
 ``NodeReady``       node ->     every subscriber wired to my topics has joined
 ``NodeHealth``      node ->     whether I can do my job (a camera without its device cannot), why
-``GraphReady``      -> node     every node is ready (on_graph_ready runs)
+``GraphReady``      -> node     every node is ready, or gone for good (on_graph_ready runs)
 ``NodeCommand``     -> node     run a command (``lightstage capture`` ...), id'd
 ``CommandReply``    node ->     the command's result or error, same id
 ``NodeShutdown``    -> node     stop now
@@ -24,6 +24,7 @@ message             direction   meaning
 ``Reconnect``       -> node     publisher P moved: disconnect old endpoints, connect new
 ``Admit``           -> node     also let these reliable subscribers in (an attached graph)
 ``PeerRestarted``   -> node     node N was restarted (its state is new)
+``PeerGone``        -> node     node N ended for good: do not wait for it
 ``ClockOffsets``    -> node     the hosts' clocks as seen from the node's host, measured again
 ==================  ==========  ==================================================
 
@@ -222,6 +223,20 @@ class PeerRestarted(Message):
 
 @register(registry="control")
 @dataclass
+class PeerGone(Message):
+    """Node ``node`` ended for good (``how``; it is not required and will not be restarted): nothing waits for it,
+    its joins or its confirmations, any more; the graph goes on without it."""
+
+    SCHEMA = "PeerGone"
+    VERSION = 1
+
+    node: str
+    how: str
+    subscribes: list[str] = field(default_factory=list)
+
+
+@register(registry="control")
+@dataclass
 class ClockOffsets(Message):
     """A graph across hosts measured the hosts' clocks again: host -> [offset_ns, uncertainty_ns] (that host's
     clock minus the receiving node's host's)."""
@@ -363,7 +378,7 @@ class HostBye(Message):
 
 #: What each side may receive.
 TO_LAUNCHER = (NodeHello, NodeReady, NodeHealth, CommandReply, NodeBye, BindFailed)
-TO_NODE = (GraphReady, NodeCommand, NodeShutdown, Reconnect, Admit, PeerRestarted, ClockOffsets)
+TO_NODE = (GraphReady, NodeCommand, NodeShutdown, Reconnect, Admit, PeerRestarted, PeerGone, ClockOffsets)
 TO_PRIMARY = (HostJoin, ClockEcho, NodeStarted, NodeExited, HostAlive, HostBye)
 TO_HOST = (HostSetup, ClockProbe, SpawnNode, SignalNodes, HostAlive, HostBye)
 HOSTS_TOPIC = "hosts"

@@ -217,6 +217,10 @@ class LightController(NodeLogic):
         if self.ctx.topic("session") in subscribes:  # it held state of the sessions it heard of
             self.driver.feed(sq.PeerRestarted(node, how))
 
+    def on_peer_gone(self, node, how, subscribes):
+        if self.session is not None and self.ctx.topic("session") in subscribes:  # it took part in the session
+            self.driver.feed(sq.Abort(f"node {node} ended mid-session ({how}) and is not restarted"))
+
     def on_message(self, port, msg, meta):
         if not isinstance(msg, FrameNotice):
             return

@@ -40,8 +40,8 @@ from typing import Any, Callable
 import zmq
 
 from lightstage.messages.control import (TO_NODE, Admit, BindFailed, ClockOffsets, CommandReply, GraphReady, NodeBye,
-                                        NodeCommand, NodeHealth, NodeHello, NodeReady, NodeShutdown, PeerRestarted,
-                                        Reconnect,
+                                        NodeCommand, NodeHealth, NodeHello, NodeReady, NodeShutdown, PeerGone,
+                                        PeerRestarted, Reconnect,
                                         decode_control, encode_control, plain)
 from lightstage.messages.types import Log, Stats
 from lightstage.messages.wire import DecodeError, EncodeError, Message, Meta, new_pub_id
@@ -77,6 +77,9 @@ class NodeLogic:
 
     def on_peer_restarted(self, node: str, how: str, subscribes: list[str]) -> None:
         """Another node of the graph was restarted and lost what it held (``how``: how it ended)."""
+
+    def on_peer_gone(self, node: str, how: str, subscribes: list[str]) -> None:
+        """Another node of the graph ended for good (``how``); the graph goes on without it."""
 
     def on_stop(self) -> None: ...
 
@@ -478,6 +481,13 @@ class NodeRunner(Context):
                 self.wiring.clocks = {h: list(v) for h, v in msg.clocks.items()}
             elif isinstance(msg, PeerRestarted):
                 self._call(self.logic.on_peer_restarted, msg.node, msg.how, list(msg.subscribes))
+            elif isinstance(msg, PeerGone):
+                # a subscriber that never joined (or a publisher that never confirmed) would hold readiness forever
+                if self.publisher is not None:
+                    self.publisher.forget_subscriber(msg.node)
+                for sub in self.subs:
+                    sub.forget_publisher(msg.node)
+                self._call(self.logic.on_peer_gone, msg.node, msg.how, list(msg.subscribes))
 
     def _run_command(self, cmd: NodeCommand) -> None:
         reply = dict(name=self.name, token=self.wiring.token, id=cmd.id)

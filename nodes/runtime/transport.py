@@ -218,6 +218,13 @@ class Publisher:
         t = self.topics[topic]
         return set() if t.gate_open else t.expected - t.joined
 
+    def forget_subscriber(self, name: str) -> None:
+        """A wired subscriber ended for good: no topic waits for its join any more."""
+        for t in self.topics.values():
+            t.expected.discard(name)
+            if t.expected <= t.joined:
+                t.gate_open = True
+
     def publish(self, topic: str, msg: Message, *, should_stop: Callable[[], bool],
                 join_timeout_s: float, on_join_timeout: Callable[[str, set], None]) -> int:
         """Send ``msg`` on ``topic`` to both sockets; return its sequence number.
@@ -396,6 +403,10 @@ class Subscription:
             if self.mode == "reliable" and len(out) >= self.batch:
                 break
         return out
+
+    def forget_publisher(self, source: str) -> None:
+        """A wired publisher ended for good: its confirmation of our joins is not waited for."""
+        self.unconfirmed = {(src, t) for src, t in self.unconfirmed if src != source}
 
     def _confirmation(self, frames) -> bool:
         """A publisher's confirmation of our join (no message: not counted, not handled)."""

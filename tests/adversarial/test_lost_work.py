@@ -70,3 +70,20 @@ def test_roughness_killed_before_its_maps(launch, tmp_path):
     assert res["status"] == "complete" and not res.get("maps"), res
     assert "roughness restarted (exit codes [-9]) before making the maps; they are lost" in \
         res["maps_failed"]["cam0"], res
+
+
+@case("lost work", "SIGKILL of the separator in the middle of a session, with no respawn (it ends for good)",
+      "the launcher tells the others (`PeerGone`); the light controller aborts the session at once with the true "
+      "reason (\"node separator ended mid-session (signal SIGKILL) and is not restarted\"), and `capture` reports it "
+      "(it used to run the session to its end and call it complete, with no separator to make anything of it)")
+def test_node_killed_mid_session_for_good(launch, tmp_path):
+    la = launch(SIM, "resolution:=32", f"output_dir:={tmp_path / 'maps'}", "lights.settle_s:=0.3")
+    client = la.wait_ready(60)
+    t, box = in_background(lambda: capture(client, maps=False, timeout_s=120))
+    wait_for(lambda: (client.command("lights", "status")["step"] or 0) >= 2, timeout_s=30)
+    os.kill(node(client, "separator")["pid"], signal.SIGKILL)
+    t.join(60)
+    res = box["result"]
+    assert res["status"] == "aborted", res
+    assert "node separator ended mid-session (signal SIGKILL) and is not restarted" in res["reason"], res
+    assert res["frames_received"] < res["frames_expected"], res  # aborted where it was, not run to its end

@@ -162,6 +162,24 @@ def test_a_long_on_start_does_not_count_against_the_wait_for_confirmations(launc
     assert json.loads(summary.read_text())["count"] == 20
 
 
+def test_a_node_that_ends_for_good_before_the_graph_is_ready_is_not_waited_for(launch, tmp_path):
+    """The recorder cannot write its folder and exits at its start, while the sink's on_start still runs: the graph
+    is ready without it (it was never ready: every node was waited for, that one for ever) and says so, and the
+    source's frames reach the sink."""
+    text, summary = pubsub(tmp_path, count=20)
+    folder = tmp_path / "a-file" / "recordings"
+    text += "  - name: rec\n    type: recorder\n    params: {output_dir: \"%s\", topics: [/frames]}\n" % folder
+    (tmp_path / "a-file").write_text("not a folder")
+    la = launch(text, env={"COUNTING_SINK_ON_START_DELAY_S": "1.5"})
+    rc = la.wait(60)
+    out = la.output
+    assert "recorder.cannot_write" in out and "node rec exited (exit code 1)" in out, out[-3000:]
+    assert out.index("node rec exited") < out.index("graph ready"), out[-3000:]  # gone before the graph was ready
+    assert "graph ready: 2 nodes" in out and "without rec (exited, exit code 1)" in out, out[-3000:]
+    assert json.loads(summary.read_text())["count"] == 20
+    assert rc == 1, out[-3000:]  # a node failed
+
+
 def test_sigint_stops_every_node_within_2_s(launch, tmp_path):
     text, _ = pubsub(tmp_path, count=0, rate=100.0, exit_after=0)
     la = launch(text)

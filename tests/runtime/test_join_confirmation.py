@@ -180,3 +180,33 @@ def test_a_publisher_that_never_confirms_is_named_and_the_node_becomes_ready_any
         proc.terminate()
         proc.wait(10)
         ctx.destroy(0)
+
+
+def test_a_subscriber_or_publisher_gone_for_good_is_not_waited_for(tmp_path):
+    """``PeerGone``'s effect on the transport: a topic waiting for two subscribers' joins opens once the one that
+    will never join is forgotten (with it only joined: still closed), and a subscription stops waiting for the
+    confirmation of a publisher that ended (the other's it still waits for)."""
+    ctx = zmq.Context()
+    try:
+        pub = Publisher(ctx, {"reliable": f"ipc://{tmp_path}/p.r", "lossy": f"ipc://{tmp_path}/p.l"}, source="pub",
+                        pub_id=1, hwm=100, counters=Counters())
+        pub.add_topic("t", "Log", ["sink", "gone"])
+        sink = subscription(ctx, pub, "sink", ["t"])
+        until(lambda: "sink" in pub.topics["t"].joined, pub, [sink])
+        assert pub.missing_joins("t") == {"gone"}
+        pub.forget_subscriber("other")  # a node not wired to the topic changes nothing
+        assert pub.missing_joins("t") == {"gone"}
+        pub.forget_subscriber("gone")
+        assert pub.missing_joins("t") == set() and pub.topics["t"].gate_open
+
+        two = Subscription(ctx, SubWiring("in", ["t"], "reliable", publishers={"pub": pub.endpoints["reliable"]},
+                                          confirms={"t": ["pub", "gone"]}),
+                           subscriber="two", hwm=100, counters=Counters(), tracker=SeqTracker())
+        assert two.unconfirmed == {("pub", "t"), ("gone", "t")}
+        two.forget_publisher("gone")
+        assert two.unconfirmed == {("pub", "t")}
+        for s in (sink, two):
+            s.close()
+        pub.close(0)
+    finally:
+        ctx.term()

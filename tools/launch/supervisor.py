@@ -10,7 +10,9 @@
   launcher receives after its first skips a stage's wait (the first never does, even during a stop the
   graph began itself).
 * The graph is *ready* once every node has reported that all subscribers
-  wired to it have joined; the launcher then tells every node.
+  wired to it have joined; the launcher then tells every node. A node that is
+  not required and ends for good is not waited for: the others are told
+  (``PeerGone``) and stop waiting for its joins, before the graph is ready or after.
 
 What tools may ask of a running graph (its query socket) is answered by
 :mod:`tools.launch.introspect`; this module only runs the processes.
@@ -33,8 +35,8 @@ from pathlib import Path
 import zmq
 
 from lightstage.messages.control import (TO_LAUNCHER, Admit, BindFailed, ClockOffsets, CommandReply, GraphReady, NodeBye,
-                                         NodeCommand, NodeHealth, NodeHello, NodeReady, PeerRestarted, Reconnect,
-                                         decode_control, encode_control, plain)
+                                         NodeCommand, NodeHealth, NodeHello, NodeReady, PeerGone, PeerRestarted,
+                                         Reconnect, decode_control, encode_control, plain)
 from lightstage.messages.wire import DecodeError, new_pub_id
 from lightstage.nodes.runtime.gate import CONTROL, Gate, curve_server
 from lightstage.nodes.runtime.node import Logger
@@ -298,6 +300,9 @@ class Supervisor:
                     return
                 elif code != 0:
                     self.exit_code = 1
+                if not self.stopping:
+                    self._broadcast(self._peer_gone(np_), but=np_.name)  # (a node yet to say hello: at its hello)
+                    self._check_ready()
             elif np_.state == "pending" and np_.proc is not None and now >= np_.next_start:
                 np_.restarts += 1
                 np_.restart_pending = how_it_ended(np_.exit_codes[-1])
@@ -325,6 +330,8 @@ class Supervisor:
                 continue
             if isinstance(msg, NodeHello):
                 np_.identity = ident
+                for gone in self._gone():  # ended before this node could hear of it
+                    self._send_control(np_, self._peer_gone(gone))
             elif np_.identity != ident and not isinstance(msg, BindFailed):  # that one comes before any hello
                 self._refuse(f"{msg.SCHEMA} for node {msg.name!r} from a socket that did not say hello")
                 continue
@@ -365,22 +372,41 @@ class Supervisor:
         np_.ready = True
         if np_.restart_pending:  # a respawned node, wired again: the others may hold state it lost
             # (said once it is ready, not at its hello: a session captured again at once must reach it)
-            self._broadcast(PeerRestarted(node=np_.name, how=np_.restart_pending,
-                                          subscribes=sorted({t for ts, _ in np_.gn.subs.values() for t in ts})),
+            self._broadcast(PeerRestarted(node=np_.name, how=np_.restart_pending, subscribes=self._subscribes(np_)),
                             but=np_.name)
             np_.restart_pending = ""
         if self.graph_ready:
             self._send_control(np_, GraphReady())  # a respawned node
-        elif all(p.ready for p in self.procs.values()):
-            self.graph_ready = True
-            self.ready_at = time.monotonic()
-            self.write_registry()
-            for p in self.procs.values():
-                self._send_control(p, GraphReady())
-            unhealthy = {n: p.health[1] for n, p in sorted(self.procs.items()) if not p.health[0]}
-            say("ready", f"graph ready: {len(self.procs)} nodes, query endpoint {self.graph.query}"
-                + ("; not able to work: " + "; ".join(f"{n} ({why})" for n, why in unhealthy.items())
-                   if unhealthy else ""), "warning" if unhealthy else "info")
+        else:
+            self._check_ready()
+
+    @staticmethod
+    def _subscribes(np_: NodeProcess) -> list[str]:
+        return sorted({t for ts, _ in np_.gn.subs.values() for t in ts})
+
+    def _gone(self) -> list[NodeProcess]:
+        """The nodes that ended for good (not required, or the graph would be stopping), by name."""
+        return [p for _, p in sorted(self.procs.items()) if p.state in ("exited", "failed")]
+
+    def _peer_gone(self, np_: NodeProcess) -> PeerGone:
+        return PeerGone(node=np_.name, how=how_it_ended(np_.exit_codes[-1]), subscribes=self._subscribes(np_))
+
+    def _check_ready(self) -> None:
+        """Ready: every node is, but those that ended for good (the others were told, ``PeerGone``)."""
+        gone = {p.name: how_it_ended(p.exit_codes[-1]) for p in self._gone()}
+        live = [p for p in self.procs.values() if p.name not in gone]
+        if self.graph_ready or self.stopping or not live or not all(p.ready for p in live):
+            return
+        self.graph_ready = True
+        self.ready_at = time.monotonic()
+        self.write_registry()
+        for p in live:
+            self._send_control(p, GraphReady())
+        unhealthy = {p.name: p.health[1] for p in sorted(live, key=lambda p: p.name) if not p.health[0]}
+        say("ready", f"graph ready: {len(live)} nodes, query endpoint {self.graph.query}"
+            + ("; not able to work: " + "; ".join(f"{n} ({why})" for n, why in unhealthy.items()) if unhealthy else "")
+            + ("; without " + "; ".join(f"{n} (exited, {how})" for n, how in gone.items()) if gone else ""),
+            "warning" if unhealthy or gone else "info")
 
     def _clocks_measured(self) -> None:
         """Hosts' clocks measured again: every node gets them as seen from its host (a session records them)."""
