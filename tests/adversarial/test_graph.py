@@ -45,12 +45,18 @@ def test_capture_session_escapes(launch, tmp_path, sid):
     assert not (tmp_path.parent.parent / "x").exists()
 
 
-@case("graph", "forged FrameNotices: a camera dies mid-session and another process, bound at its endpoint, "
-      "publishes notices for all 14 steps as `cam0`", "refused (`lights.forged_notice`, counted in "
-      "`refused_notices`): only the process that answered the SessionStart speaks for cam0; the session aborts "
-      "after the frame timeout, naming cam0 (it used to run 14 steps in 28 ms)")
+@case("graph", "forged FrameNotices: a camera dies mid-session and, while its respawn waits out its backoff, "
+      "another process, bound at its endpoint, publishes notices for all 14 steps as `cam0`", "refused "
+      "(`lights.forged_notice`, counted in `refused_notices`): only the process that answered the SessionStart "
+      "speaks for cam0; the session aborts after the frame timeout, naming cam0 (it used to run 14 steps in 28 ms)")
 def test_forged_notices(launch, tmp_path):
-    la, client = small_graph(launch, tmp_path, "lights.settle_s:=0.5", "lights.frame_timeout_s:=1.0")
+    # (a camera that is not restarted ends the session at once, PeerGone: the forger's window is a respawn's backoff)
+    text = SIM.read_text().replace("  - name: cam0\n    type: camera\n",
+                                   "  - name: cam0\n    type: camera\n    respawn: {max_restarts: 1, backoff_s: 60.0}\n")
+    (tmp_path / "sim.yaml").write_text(text)
+    la = launch(tmp_path / "sim.yaml", "resolution:=32", f"output_dir:={tmp_path / 'maps'}", "lights.settle_s:=0.5",
+                "lights.frame_timeout_s:=1.0")
+    client = la.wait_ready(60)
     cam = node(client, "cam0")
     started = client.command("lights", "capture", {})
     sid = started["session"]
