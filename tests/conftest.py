@@ -31,12 +31,25 @@ def private_cache(tmp_path_factory):
 
 
 @pytest.fixture
-def run_dir(monkeypatch):
-    """A private LIGHTSTAGE_RUN_DIR (short path: ipc socket paths are limited to ~107 bytes)."""
-    d = tempfile.mkdtemp(prefix="lst-")
-    monkeypatch.setenv("LIGHTSTAGE_RUN_DIR", d)
-    yield Path(d)
-    shutil.rmtree(d, ignore_errors=True)
+def short_dir():
+    """A new folder of a short path for each call (ipc socket paths are limited to ~107 bytes; pytest's own
+    folders are longer under the suite's parallel workers), removed after the test."""
+    made = []
+
+    def make() -> Path:
+        made.append(Path(tempfile.mkdtemp(prefix="lst-")))
+        return made[-1]
+    yield make
+    for d in made:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.fixture
+def run_dir(monkeypatch, short_dir):
+    """A private LIGHTSTAGE_RUN_DIR."""
+    d = short_dir()
+    monkeypatch.setenv("LIGHTSTAGE_RUN_DIR", str(d))
+    yield d
 
 
 class Launched:

@@ -51,10 +51,9 @@ def venv(wheel, tmp_path_factory) -> Path:
     return env
 
 
-def clean_env(tmp: Path) -> dict:
-    (tmp / "run").mkdir(exist_ok=True)
+def clean_env(run_dir: Path) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    return env | {"LIGHTSTAGE_RUN_DIR": str(tmp / "run")}
+    return env | {"LIGHTSTAGE_RUN_DIR": str(run_dir)}
 
 
 def test_wheel_has_one_top_level_name_and_the_launch_files(wheel):
@@ -67,22 +66,22 @@ def test_wheel_has_one_top_level_name_and_the_launch_files(wheel):
     assert "lightstage/nodes/console/page.html" in names  # what the console serves
 
 
-def test_installed_wheel_imports_nothing_from_the_checkout(venv, tmp_path):
+def test_installed_wheel_imports_nothing_from_the_checkout(venv, tmp_path, short_dir):
     where = subprocess.run([str(venv / "bin" / "python"), "-c",
                             "import lightstage.tools.cli as c, lightstage.launch as l; "
                             "print(c.__file__); print(*l.__path__)"],
-                           cwd=tmp_path, env=clean_env(tmp_path), check=True, capture_output=True, text=True)
+                           cwd=tmp_path, env=clean_env(short_dir()), check=True, capture_output=True, text=True)
     for line in where.stdout.split():
         assert Path(line).resolve().is_relative_to(venv.resolve()), line
 
 
-def test_installed_wheel_checks_and_runs_a_capture_from_another_folder(venv, tmp_path):
+def test_installed_wheel_checks_and_runs_a_capture_from_another_folder(venv, tmp_path, short_dir):
     cli = str(venv / "bin" / "lightstage")
-    check = subprocess.run([cli, "launch", "sim_capture", "--check"], cwd=tmp_path, env=clean_env(tmp_path),
+    check = subprocess.run([cli, "launch", "sim_capture", "--check"], cwd=tmp_path, env=clean_env(short_dir()),
                            capture_output=True, text=True, timeout=120)
     assert check.returncode == 0, check.stderr
     demo = subprocess.run([cli, "demo", "--resolution", "48", "--out", "maps", "--timeout", "240"],
-                          cwd=tmp_path, env=clean_env(tmp_path), capture_output=True, text=True, timeout=300)
+                          cwd=tmp_path, env=clean_env(short_dir()), capture_output=True, text=True, timeout=300)
     assert demo.returncode == 0, demo.stderr[-3000:]
     # nothing compiled the kernel for this installation: the demo says it does, rather than wait silently
     assert "compiling the estimator's kernel" in demo.stderr, demo.stderr[-3000:]

@@ -41,13 +41,12 @@ def record(launch, tmp_path, sessions=1, res=128, topics=None):
     return results, info
 
 
-def test_replay_reproduces_the_live_maps_bit_for_bit_on_a_fresh_machine(launch, tmp_path):
+def test_replay_reproduces_the_live_maps_bit_for_bit_on_a_fresh_machine(launch, tmp_path, short_dir):
     (res,), _ = record(launch, tmp_path)
     assert res["status"] == "complete"
     live, _ = read_maps(tmp_path / "live" / res["session"] / "cam0")
     # "another machine": nothing but the recording, an empty table cache, a new run directory
-    fresh = {"LIGHTSTAGE_CACHE_DIR": str(tmp_path / "empty-cache"), "LIGHTSTAGE_RUN_DIR": str(tmp_path / "run2")}
-    (tmp_path / "run2").mkdir()
+    fresh = {"LIGHTSTAGE_CACHE_DIR": str(tmp_path / "empty-cache"), "LIGHTSTAGE_RUN_DIR": str(short_dir())}
     la = launch(ROOT / "launch" / "replay.yaml", f"bag:={tmp_path / 'rec' / 'session.mcap'}",
                 f"output_dir:={tmp_path / 'replayed'}", env=fresh)
     assert la.wait(180) == 0, la.output[-3000:]
