@@ -29,6 +29,7 @@ def new_session_id() -> str:
 class LightController(NodeLogic):
     def on_start(self):
         p = self.params
+        self.gone: dict[str, str] = {}  # nodes that ended for good -> how (PeerGone)
         try:
             self.rig = load_rig(p["rig"]) if p["rig"] else None
             self.layout = self.rig.layout() if self.rig else layout_from_spec(p["layout"])
@@ -190,6 +191,10 @@ class LightController(NodeLogic):
             raise CommandError(str(exc)) from None
         if not self.device_ok and not self._open_device():
             raise CommandError(f"the {self.backend.name} lights are not available (see the node's log)")
+        gone = [f"{c} ({self.gone[c]})" for c in p["cameras"] if c in self.gone]
+        if gone:  # it would wait for their answers, then time out
+            raise CommandError(f"camera {', '.join(gone)} ended and is not restarted: no session can have its "
+                               "frames (launch the graph again, or leave it out of lights.cameras)")
         sid = sid or new_session_id()
         self.setups[sid] = setup
         while len(self.setups) > 64:
@@ -218,6 +223,7 @@ class LightController(NodeLogic):
             self.driver.feed(sq.PeerRestarted(node, how))
 
     def on_peer_gone(self, node, how, subscribes):
+        self.gone[node] = how
         if self.session is not None and self.ctx.topic("session") in subscribes:  # it took part in the session
             self.driver.feed(sq.Abort(f"node {node} ended mid-session ({how}) and is not restarted"))
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 
 import pytest
 
-from tests.adversarial.helpers import node, wait_for
+from tests.adversarial.helpers import cli, node, wait_for
 from tests.adversarial.registry import case
 from tests.conftest import ROOT
 from lightstage.tools.verbs.capture import capture
@@ -87,3 +88,19 @@ def test_node_killed_mid_session_for_good(launch, tmp_path):
     assert res["status"] == "aborted", res
     assert "node separator ended mid-session (signal SIGKILL) and is not restarted" in res["reason"], res
     assert res["frames_received"] < res["frames_expected"], res  # aborted where it was, not run to its end
+
+
+@case("lost work", "a session asked for after its camera ended for good (SIGKILL, no respawn)",
+      "refused at once: \"camera cam0 (signal SIGKILL) ended and is not restarted: no session can have its frames "
+      "(launch the graph again, or leave it out of lights.cameras)\", `capture` exits 1 (it used to wait for the "
+      "camera's answer, then time out)")
+def test_a_session_needing_a_camera_gone_for_good_is_refused(launch, tmp_path):
+    la = launch(SIM, "resolution:=32", f"output_dir:={tmp_path / 'maps'}")
+    client = la.wait_ready(60)
+    os.kill(node(client, "cam0")["pid"], signal.SIGKILL)
+    wait_for(lambda: node(client, "cam0")["state"] == "failed", timeout_s=10)
+    t0 = time.monotonic()
+    proc = cli("capture", env=dict(os.environ), timeout=60)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "camera cam0 (signal SIGKILL) ended and is not restarted" in proc.stderr, proc.stderr
+    assert time.monotonic() - t0 < 10  # not after a ready timeout
