@@ -19,8 +19,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="session", autouse=True)
 def private_cache(tmp_path_factory):
-    """Lookup tables are cached per test session, never in the user's cache."""
-    d = tmp_path_factory.mktemp("lightstage-cache")
+    """Lookup tables are cached per test run, never in the user's cache; the run's workers share it (a table is
+    built once, not once per worker)."""
+    base = tmp_path_factory.getbasetemp()
+    d = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "lightstage-cache"
+    d.mkdir(exist_ok=True)
     old = os.environ.get("LIGHTSTAGE_CACHE_DIR")
     os.environ["LIGHTSTAGE_CACHE_DIR"] = str(d)
     yield d

@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import secrets
 import warnings
 import zipfile
 from dataclasses import dataclass, field
@@ -320,10 +321,15 @@ class RoughnessLUT:
     def save(self, path: Path) -> None:
         arrays = {k: getattr(self, k) for k in self._ARRAYS if getattr(self, k) is not None}
         arrays.update({f"forward_{k}": v for k, v in self.forward.items()})
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        np.savez_compressed(tmp, key=np.array(self.key), method=np.array(self.method),
-                            resid_limit=np.array(self.resid_limit), **arrays)
-        os.replace(tmp, path)
+        # a name of this writer's own: processes sharing the cache (batch workers, graphs) may build one table at
+        # once, and a shared temporary name was torn by one and gone, replaced, when the other came to move it
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp.npz")
+        try:
+            np.savez_compressed(tmp, key=np.array(self.key), method=np.array(self.method),
+                                resid_limit=np.array(self.resid_limit), **arrays)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)  # (a disk that filled up leaves no temporary behind)
 
     @classmethod
     def load(cls, path: Path) -> "RoughnessLUT":

@@ -102,3 +102,31 @@ def test_family_variants_computed_together_equal_each_computed_alone(iso):
                 for k in got:
                     assert np.array_equal(got[k], alone[k], equal_nan=True), (sh, curve, k)
     assert not np.array_equal(together[0][0]["A"], together[1][0]["A"])  # the shadowings do differ
+
+
+def _save_three_times(lut, path, errors):
+    try:
+        for _ in range(3):
+            lut.save(path)
+    except Exception as exc:  # noqa: BLE001 - reported to the test
+        errors.put(repr(exc))
+
+
+def test_processes_saving_one_table_at_once_neither_fail_nor_tear_it(iso, tmp_path):
+    """Batch workers and graphs share the cache and may build one table at the same time: with one temporary name
+    for all, 3 of 4 writers failed in a run (FileNotFoundError: another had moved the temporary away)."""
+    import multiprocessing
+    _, lut = iso
+    ctx = multiprocessing.get_context("fork")
+    errors = ctx.Queue()
+    path = tmp_path / "table.npz"
+    writers = [ctx.Process(target=_save_three_times, args=(lut, path, errors)) for _ in range(4)]
+    for w in writers:
+        w.start()
+    for w in writers:
+        w.join(120)
+    assert [w.exitcode for w in writers] == [0] * 4
+    assert errors.empty(), errors.get()
+    again = L.RoughnessLUT.load(path)
+    assert np.array_equal(again.m, lut.m, equal_nan=True)
+    assert [p.name for p in tmp_path.iterdir()] == ["table.npz"]  # no temporary left behind
