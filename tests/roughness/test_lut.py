@@ -113,8 +113,9 @@ def _save_three_times(lut, path, errors):
 
 
 def test_processes_saving_one_table_at_once_neither_fail_nor_tear_it(iso, tmp_path):
-    """Batch workers and graphs share the cache and may build one table at the same time: with one temporary name
-    for all, 3 of 4 writers failed in a run (FileNotFoundError: another had moved the temporary away)."""
+    """Processes share the cache (two graphs, a graph and `lightstage process`) and may build one table at the
+    same time: with one temporary name for all, 3 of 4 writers failed in a run (FileNotFoundError: another had
+    moved the temporary away)."""
     import multiprocessing
     _, lut = iso
     ctx = multiprocessing.get_context("fork")
