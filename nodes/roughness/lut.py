@@ -322,7 +322,7 @@ class RoughnessLUT:
         arrays = {k: getattr(self, k) for k in self._ARRAYS if getattr(self, k) is not None}
         arrays.update({f"forward_{k}": v for k, v in self.forward.items()})
         # a name of this writer's own: processes sharing the cache (two graphs, a graph and `lightstage process`)
-        # may build one table at once, and a shared temporary name was gone, moved by one, when the other came to
+        # may build one table at once, and a shared name was gone, moved in place by one, when the other moved it
         tmp = path.with_name(f"{path.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp.npz")
         try:
             np.savez_compressed(tmp, key=np.array(self.key), method=np.array(self.method),
