@@ -7,6 +7,10 @@ import numpy as np
 from lightstage.nodes.runtime import NodeLogic, main
 from .spec import SPEC
 
+# tests of a node that is slow to come up (before it binds or says hello: a driver's import, a device that does
+# not answer) delay the process here
+time.sleep(float(os.environ.get("COUNTING_SINK_IMPORT_DELAY_S", "0")))
+
 
 class CountingSink(NodeLogic):
     def on_start(self):

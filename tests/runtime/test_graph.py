@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import time
 
@@ -178,6 +179,21 @@ def test_a_node_that_ends_for_good_before_the_graph_is_ready_is_not_waited_for(l
     assert "graph ready: 2 nodes" in out and "without rec (exited, exit code 1)" in out, out[-3000:]
     assert json.loads(summary.read_text())["count"] == 20
     assert rc == 1, out[-3000:]  # a node failed
+
+
+def test_a_graph_that_is_not_ready_says_which_nodes_it_waits_for(launch, tmp_path):
+    """The sink takes 11 s to come up: 10 s after its start the launcher names it, and the source that waits for
+    it (it was silent until the graph was ready); once the sink is up the graph is ready and nothing more is said."""
+    text, summary = pubsub(tmp_path, count=5)
+    la = launch(text, env={"COUNTING_SINK_IMPORT_DELAY_S": "11"})
+    assert la.wait(60) == 0, la.output[-3000:]
+    out = la.output
+    (line,) = [ln for ln in out.splitlines() if "launch.not_ready" in ln]
+    assert re.search(r"graph not ready 1\d s after its start; waiting for ", line), line
+    assert "src (up; waits for its subscriber sink, not up yet)" in line, line
+    assert re.search(r"sink \(not up \d+ s after its start \(importing, opening a device, stuck\?\)\)", line), line
+    assert out.index("launch.not_ready") < out.index("graph ready")
+    assert json.loads(summary.read_text())["count"] == 5
 
 
 def test_sigint_stops_every_node_within_2_s(launch, tmp_path):

@@ -65,6 +65,10 @@ def start_node_process(type_name: str, wiring_path: Path) -> subprocess.Popen:
     return subprocess.Popen(cmd, env=env, start_new_session=True, stdin=subprocess.DEVNULL)
 
 
+#: a graph not ready this long after its start says which nodes it waits for, then again at this interval (s)
+UNREADY_REPORT_S = (10.0, 30.0)
+
+
 def how_it_ended(code: int) -> str:
     return f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
 
@@ -118,6 +122,8 @@ class Supervisor:
         self.exit_code = 0
         self.graph_ready = False
         self.ready_at: float | None = None
+        self._started_monotonic = time.monotonic()
+        self._unready_report_at = self._started_monotonic + UNREADY_REPORT_S[0]  # (see _report_unready)
         self.started = time.time()
         self._received = 0  # SIGINT/SIGTERM received (see _impatience)
         self.pending_commands: dict[int, PendingCommand] = {}
@@ -255,6 +261,7 @@ class Supervisor:
                 self.introspection.handle(events)
                 self._supervise()
                 self._expire_commands()
+                self._report_unready()
         finally:
             self._shutdown()
         return self.exit_code
@@ -407,6 +414,30 @@ class Supervisor:
             + ("; not able to work: " + "; ".join(f"{n} ({why})" for n, why in unhealthy.items()) if unhealthy else "")
             + ("; without " + "; ".join(f"{n} (exited, {how})" for n, how in gone.items()) if gone else ""),
             "warning" if unhealthy or gone else "info")
+
+    def _report_unready(self) -> None:
+        """A graph that is not ready says, now and then, which nodes it waits for and what it knows of why: without
+        it the launcher was silent while a node hung in its start (a device that does not answer)."""
+        now = time.monotonic()
+        if self.graph_ready or self.stopping or now < self._unready_report_at:
+            return
+        self._unready_report_at = now + UNREADY_REPORT_S[1]
+        up = {n for n, p in self.procs.items() if p.identity is not None}
+        waits = []
+        for name, p in sorted(self.procs.items()):
+            if p.ready or p.state in ("exited", "failed"):
+                continue
+            if p.state == "pending":
+                why = "to be restarted"
+            elif p.identity is None:
+                why = f"not up {now - p.started_at:.0f} s after its start (importing, opening a device, stuck?)"
+            else:
+                absent = sorted({s for w in p.gn.wiring.publications for s in w.reliable_subscribers} - up)
+                why = (f"up; waits for its subscriber{'s' if len(absent) > 1 else ''} {', '.join(absent)}, not up yet"
+                       if absent else "up; its start still running, or its joins not yet confirmed")
+            waits.append(f"{name} ({why})")
+        say("not_ready", f"graph not ready {now - self._started_monotonic:.0f} s after its start; waiting for "
+            + "; ".join(waits), "warning")
 
     def _clocks_measured(self) -> None:
         """Hosts' clocks measured again: every node gets them as seen from its host (a session records them)."""
