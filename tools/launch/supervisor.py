@@ -122,8 +122,8 @@ class Supervisor:
         self.exit_code = 0
         self.graph_ready = False
         self.ready_at: float | None = None
-        self._started_monotonic = time.monotonic()
-        self._unready_report_at = self._started_monotonic + UNREADY_REPORT_S[0]  # (see _report_unready)
+        self._started_monotonic = time.monotonic()  # (see _report_unready; from the nodes' start on)
+        self._unready_report_at = float("inf")
         self.started = time.time()
         self._received = 0  # SIGINT/SIGTERM received (see _impatience)
         self.pending_commands: dict[int, PendingCommand] = {}
@@ -221,6 +221,8 @@ class Supervisor:
         return out
 
     def start(self) -> None:
+        self._started_monotonic = time.monotonic()
+        self._unready_report_at = self._started_monotonic + UNREADY_REPORT_S[0]
         self._write_description()
         self._open_sockets()
         for name, gn in self.graph.nodes.items():
