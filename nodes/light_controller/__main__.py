@@ -219,6 +219,7 @@ class LightController(NodeLogic):
             self.ctx.log.error("lights.rerun_failed", f"could not capture {action.of} again: {exc}")
 
     def on_peer_restarted(self, node, how, subscribes):
+        self.gone.pop(node, None)  # (a node of a host that was lost, and joined again)
         if self.ctx.topic("session") in subscribes:  # it held state of the sessions it heard of
             self.driver.feed(sq.PeerRestarted(node, how))
 

@@ -2,10 +2,12 @@
 
 import time
 
+import pytest
+
 from lightstage.messages.types import FrameNotice
 from lightstage.nodes.light_controller.__main__ import LightController
 from lightstage.nodes.light_controller.spec import SPEC
-from lightstage.nodes.runtime import MockContext
+from lightstage.nodes.runtime import CommandError, MockContext
 
 
 def controller(**params):
@@ -76,3 +78,21 @@ def test_shutdown_of_lights_that_never_opened_reports_no_second_error(tmp_path):
     errors = [entry for entry in ctx.logs if entry["level"] == "error"]
     assert len(errors) == 1 and errors[0]["event"] == "lights.device", errors
     assert any(entry["event"] == "lights.off" and "never opened" in entry["text"] for entry in ctx.logs)
+
+
+def test_a_camera_gone_for_good_refuses_sessions_until_it_starts_again():
+    """PeerGone of a camera: the running session ends at once, a new one is refused naming it; the same camera
+    restarted (its host lost, then joined again: PeerRestarted) takes sessions again. A gone node that does not
+    take part in sessions changes nothing."""
+    ctx, node = controller()
+    session_topic = ctx.topic("session")
+    node.on_peer_gone("console", "exit code 0", [])
+    sid = node.start_session()
+    node.on_peer_gone("cam1", "signal SIGKILL", [session_topic, "lights/state"])
+    (end,) = ctx.of("end")
+    assert end.session == sid and end.status == "aborted"
+    assert end.reason == "node cam1 ended mid-session (signal SIGKILL) and is not restarted"
+    with pytest.raises(CommandError, match=r"camera cam1 \(signal SIGKILL\) ended and is not restarted"):
+        node.start_session()
+    node.on_peer_restarted("cam1", "its host compute's launcher was restarted", [session_topic])
+    assert node.start_session() and node.session is not None
