@@ -95,6 +95,7 @@ class RemoteProcess:
         self.rendezvous, self.host, self.name = rendezvous, host, name
         self.pid: int | None = None
         self.returncode: int | None = None
+        self.lost = ""  # why, when it counts as exited because its host was lost
 
     def poll(self) -> int | None:
         self.rendezvous.pump()
@@ -269,7 +270,7 @@ class Rendezvous:
         self._lost_now.append(why)
         for p in self.procs.values():
             if p.host == peer.name and p.returncode is None:
-                p.returncode = 255
+                p.returncode, p.lost = 255, why
 
     def pump(self) -> list[str]:
         """Read the channel, beat the heart, measure clocks; returns why hosts were lost since the last call

@@ -89,6 +89,7 @@ class NodeProcess:
     last_stats: dict | None = None
     rebinds: int = 0  # restarts on a new endpoint after a BindFailed
     rebind: bool = False  # it said BindFailed: restart it on a new endpoint
+    ended: str = ""  # how its last process ended ("exit code 1", "signal SIGKILL", its host lost)
     restart_pending: str = ""  # how it ended, to tell the others once the new process is ready
     health: tuple[bool, str] = (True, "")  # what its NodeHealth said: can it do its job, and why not
 
@@ -284,7 +285,8 @@ class Supervisor:
                 np_.ready = False
                 np_.identity = None
                 decl = np_.gn.decl
-                how = f"exit code {code}" if code >= 0 else f"signal {signal.Signals(-code).name}"
+                how = getattr(np_.proc, "lost", "") or how_it_ended(code)  # (a node of a lost host: why)
+                np_.ended = how
                 self._fail_commands_of(np_.name, f"node {np_.name} exited ({how}) before answering")
                 remote = isinstance(np_.proc, RemoteProcess)  # its host chose its endpoints: it cannot move
                 if ((np_.rebind or code == EXIT_BIND_FAILED) and np_.rebinds < MAX_REBINDS and not self.stopping
@@ -314,7 +316,7 @@ class Supervisor:
                     self._check_ready()
             elif np_.state == "pending" and np_.proc is not None and now >= np_.next_start:
                 np_.restarts += 1
-                np_.restart_pending = how_it_ended(np_.exit_codes[-1])
+                np_.restart_pending = np_.ended
                 self._spawn(np_)
         if all(p.state in ("exited", "failed") for p in self.procs.values()):
             self.request_stop("all nodes exited")
@@ -398,11 +400,11 @@ class Supervisor:
         return [p for _, p in sorted(self.procs.items()) if p.state in ("exited", "failed")]
 
     def _peer_gone(self, np_: NodeProcess) -> PeerGone:
-        return PeerGone(node=np_.name, how=how_it_ended(np_.exit_codes[-1]), subscribes=self._subscribes(np_))
+        return PeerGone(node=np_.name, how=np_.ended, subscribes=self._subscribes(np_))
 
     def _check_ready(self) -> None:
         """Ready: every node is, but those that ended for good (the others were told, ``PeerGone``)."""
-        gone = {p.name: how_it_ended(p.exit_codes[-1]) for p in self._gone()}
+        gone = {p.name: p.ended for p in self._gone()}
         live = [p for p in self.procs.values() if p.name not in gone]
         if self.graph_ready or self.stopping or not live or not all(p.ready for p in live):
             return
