@@ -14,7 +14,8 @@ pattern set and a session name, abort), each camera's live preview with its hist
 overlay (red) under the current pattern and polarization, the LED pattern on the sphere, the session's
 progress, and the maps of the last session (specular normal, diffuse albedo, roughness, confidence) when
 they arrive, with the validation rendering beside the photograph (``validation.py``: the maps rendered
-under ``validation_pattern`` (default: the session's last) next to the separated photograph of that pattern, the difference and the
+under ``validation_pattern`` (default: the session's last; the session's newest that came if a console that fell behind
+lost it) next to the separated photograph of that pattern, the difference and the
 relative RMSE; computed once per maps message, at preview resolution, on the web server's thread). One WebSocket per page carries the updates: each page gets the newest state, at most
 ``update_hz`` times a second, never a queue. Commands go to the light controller through the launcher's
 query socket (``query``, which ``lightstage console`` sets).

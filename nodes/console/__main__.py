@@ -35,8 +35,10 @@ class ConsoleNode(NodeLogic):
         self.sphere: list = []
         self.maps: dict[str, Maps] = {}
         self.map_previews: dict[str, tuple[tuple, dict]] = {}  # camera -> ((maps, photograph), preview)
-        self.photos: dict[str, SeparatedFrame] = {}  # camera -> its newest photograph of the validation pattern
-        self.lights: dict[str, tuple] = {}  # session -> (LED directions, the validation pattern's emission, it)
+        # camera -> (its newest photograph of the validation pattern, its newest of any pattern): latest-mode delivery
+        # keeps the newest of what queued, but a console slower than the session loses some (full queues drop)
+        self.photos: dict[str, tuple[SeparatedFrame | None, SeparatedFrame | None]] = {}
+        self.lights: dict[str, tuple] = {}  # session -> (LED directions, its compiled program, the validation pattern)
         self.logs: deque = deque(maxlen=80)
         self.stats: dict[str, tuple[float, dict]] = {}
         self.rates: dict[str, dict] = {}
@@ -75,8 +77,9 @@ class ConsoleNode(NodeLogic):
                 self._note_lights(msg)
             elif isinstance(msg, SeparatedFrame):
                 lights = self.lights.get(msg.session)
-                if lights is not None and msg.pattern == lights[2]:
-                    self.photos[msg.camera] = msg
+                if lights is not None:
+                    preferred, _ = self.photos.get(msg.camera, (None, None))
+                    self.photos[msg.camera] = (msg if msg.pattern == lights[2] else preferred, msg)
             elif isinstance(msg, SessionEnd):
                 if self.session.get("id") == msg.session:
                     self.session.update(status=msg.status, reason=msg.reason)
@@ -104,7 +107,7 @@ class ConsoleNode(NodeLogic):
             self.ctx.log.warning("console.validation", f"session {start.session}: no validation rendering: {exc}",
                                  session=start.session)
             return
-        self.lights[start.session] = (layout.directions, program.emission[program.index(pattern)], pattern)
+        self.lights[start.session] = (layout.directions, program, pattern)
         while len(self.lights) > SESSIONS_KEPT:
             self.lights.pop(next(iter(self.lights)))
 
@@ -144,8 +147,7 @@ class ConsoleNode(NodeLogic):
         out["cameras"] = cameras
         shown = {}
         for cam, m in sorted(maps.items()):
-            photo = photos.get(cam)
-            photo = photo if photo is not None and photo.session == m.session else None
+            photo = next((f for f in photos.get(cam, ()) if f is not None and f.session == m.session), None)
             key = (m, photo)
             cached = self.map_previews.get(cam)
             if cached is None or cached[0][0] is not m or cached[0][1] is not photo:
@@ -159,17 +161,19 @@ class ConsoleNode(NodeLogic):
         return out
 
     def _validation(self, maps: Maps, photo: SeparatedFrame | None, lights, width: int) -> dict:
-        """The maps rendered under the validation pattern beside its photograph, or why not."""
+        """The maps rendered under the validation pattern beside its photograph (under the newest pattern of the
+        session whose photograph came, if that one's did not), or why not."""
         pattern = self.params["validation_pattern"]
         if pattern == "off":
             return {"status": "off"}
         if lights is None:
             return {"status": f"no validation pattern ({pattern!r}) in this session, or its start was not seen"}
-        directions, emission, pattern = lights
+        directions, program, pattern = lights
         if photo is None:
-            return {"status": f"no photograph of pattern {pattern!r} of this session reached the console (latest-"
-                              "mode delivery keeps each camera's newest: `last` is the pattern it always keeps)"}
+            return {"status": "no photograph of this session reached the console (latest-mode delivery: a console "
+                              "slower than the session loses some)"}
         try:
+            emission = program.emission[program.index(photo.pattern)]
             numbers, images = validation.validate(maps.maps, photo.diffuse, photo.specular, photo.intrinsics,
                                                   photo.pose, photo.distortion, directions, emission, width)
         except (KeyError, ValueError) as exc:
@@ -178,7 +182,8 @@ class ConsoleNode(NodeLogic):
             return {"status": f"cannot render these maps: {exc}"}
         if not numbers["pixels"]:
             return {"status": "no pixel of these maps can be rendered (none valid)"}
-        return {"status": "ok", "pattern": pattern, "units": photo.units, **numbers,
+        note = "" if photo.pattern == pattern else f"the photograph of {pattern} did not reach the console"
+        return {"status": "ok", "pattern": photo.pattern, "note": note, "units": photo.units, **numbers,
                 "images": {k: view.png_b64(v) for k, v in images.items()}}
 
     def command(self, cmd: dict) -> dict:

@@ -12,8 +12,9 @@ SPEC = NodeSpec(
         "topics": Param("list", ["*/frames", "separated", "lights/session", "lights/state", "lights/end", "maps",
                                  "*/log", "*/stats"], "topics or globs to show"),
         "validation_pattern": Param("str", "last", "the pattern whose photograph the maps are rendered beside: "
-                                    "a pattern of the session, `last` (its last one: latest-mode delivery keeps "
-                                    "it, nothing of that camera follows it in the session) or `off`"),
+                                    "a pattern of the session, `last` (its last one: nothing of that camera "
+                                    "follows it in the session, so latest-mode delivery keeps it unless the "
+                                    "console falls behind; then the session's newest that came, said so) or `off`"),
         "preview_px": Param("int", 320, "width of the live previews (pixels)", minimum=32, maximum=2048),
         "update_hz": Param("float", 4.0, "updates per second sent to each page", minimum=0.2, maximum=30.0),
     },

@@ -79,3 +79,50 @@ def test_a_photograph_of_another_size_is_refused(session):
     with pytest.raises(ValueError, match="photograph is 64x64, the maps 128x128"):
         validate(maps, D[0][::2, ::2], S[0][::2, ::2], scene.camera.K, scene.camera.pose, None,
                  LAYOUT.directions, prog.emission[0], 128)
+
+
+def test_a_console_that_lost_the_validation_pattern_renders_under_the_newest_one_it_has(session):
+    """Latest-mode delivery to a console slower than the session loses photographs (a full queue drops the
+    newest), the session's last one too: the check then uses the newest of the session it has, and says so; it
+    used to show only "no photograph of pattern 'q2' ... reached the console" (seen in the suite on two workers)."""
+    import threading
+
+    from lightstage.messages.types import Maps, SeparatedFrame
+    from lightstage.nodes.console.__main__ import ConsoleNode
+
+    scene, prog, D, S, maps = session
+    node = ConsoleNode.__new__(ConsoleNode)  # the message side and the page side: no server, no launcher
+    node.lock, node.frames, node.previews, node.maps, node.map_previews = threading.Lock(), {}, {}, {}, {}
+    node.photos, node.state, node.session, node.sphere = {}, {}, {}, []
+    node.logs, node.rates, node.nodes, node.error = [], {}, [], ""
+    node.params = {"preview_px": 64, "query": "", "validation_pattern": "last"}
+    node.nodes_at = float("inf")
+    node.lights = {"s1": (LAYOUT.directions, prog, prog.patterns[-1])}
+    pose = [float(v) for v in scene.camera.pose.ravel()]
+
+    def photo(pattern, session_id="s1"):
+        i = prog.index(pattern)
+        return SeparatedFrame(camera="cam0", pattern=pattern, exposure_s=0.05, units="radiance",
+                              intrinsics=[float(v) for v in scene.camera.K.ravel()], pose=pose, noise={},
+                              specular=S[i].astype(np.float32), diffuse=D[i].astype(np.float32),
+                              saturated=np.zeros(S[i].shape, np.uint8), session=session_id)
+    result = Maps(camera="cam0", complete=True, missing=[], omitted=[], labels={}, layout_hash=LAYOUT.hash,
+                  lut_version="1", output_dir="", maps={k: v for k, v in maps.items()}, session="s1")
+    assert prog.patterns[-1] == "q2" and "x" in prog.patterns
+    for p in prog.patterns[:-1]:  # every photograph of the session but its last
+        node.on_message("topics", photo(p), None)
+    node.maps["cam0"] = result
+    v = node.snapshot()["maps"]["cam0"]["validation"]
+    assert v["status"] == "ok" and v["pattern"] == prog.patterns[-2], v["status"]
+    assert v["note"] == "the photograph of q2 did not reach the console"
+    assert v["relative_rmse"] < 0.1  # the simulator's own photographs: the estimate's error only
+    node.on_message("topics", photo("q2"), None)  # the preferred pattern, once it comes
+    v = node.snapshot()["maps"]["cam0"]["validation"]
+    assert v["pattern"] == "q2" and v["note"] == ""
+    node.photos.clear()
+    node.on_message("topics", photo("x", "s0"), None)  # of a session whose start it did not see: not kept
+    assert node.photos == {}
+    node.lights["s2"] = node.lights["s1"]
+    node.on_message("topics", photo("x", "s1"), None)
+    node.maps["cam0"] = Maps(**{**result.__dict__, "session": "s2"})  # maps of a session it has no photograph of
+    assert node.snapshot()["maps"]["cam0"]["validation"]["status"].startswith("no photograph of this session")

@@ -123,8 +123,7 @@ class Supervisor:
         self.exit_code = 0
         self.graph_ready = False
         self.ready_at: float | None = None
-        self._started_monotonic = time.monotonic()  # (see _report_unready; from the nodes' start on)
-        self._unready_report_at = float("inf")
+        self._started_monotonic = self._unready_report_at = float("inf")  # set when the nodes start (_report_unready)
         self.started = time.time()
         self._received = 0  # SIGINT/SIGTERM received (see _impatience)
         self.pending_commands: dict[int, PendingCommand] = {}
