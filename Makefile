@@ -32,7 +32,7 @@ demo: $(STAMP)
 demo-calibration: $(STAMP)
 	$(BIN)/lightstage demo calibration
 
-## the default test suite (~9-10 minutes on 2 cores): two workers (most tests wait on processes, not the CPU),
+## the default test suite (~7-10 minutes on 2 cores): two workers (most tests wait on processes, not the CPU),
 ## each test file on one of them (a file's module fixtures, its network namespaces)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
