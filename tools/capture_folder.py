@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lightstage.messages.colour import any_channel
 from lightstage.messages.types import Frame
 
 FORMAT = "lightstage-capture/1"
@@ -326,8 +327,8 @@ def load_folder(folder: Path, *, progress=None) -> CaptureFolder:
                 out.warnings.append(f"{fname}: {'; '.join(findings)}")
             if img.dtype.kind == "f" and not np.isfinite(img).all():
                 raise ManifestError(f"{fwhere}: the image holds NaN or infinite values")
-            sat = int(np.sum(np.any(img >= values["white_level"], axis=-1) if img.ndim == 3 else
-                             img >= values["white_level"]))
+            sat = int(np.count_nonzero(any_channel(img >= values["white_level"]) if img.ndim == 3 else
+                                      img >= values["white_level"]))
             if sat:
                 out.saturated_pixels[fname] = sat
             out.frames.append(Frame(camera=camera, pattern=pattern, polarization=pol, step=i,

@@ -38,6 +38,7 @@ from collections import deque
 
 import numpy as np
 
+from lightstage.messages.colour import channel_mean
 from lightstage.messages.geometry import distortion_coefficients, flat
 from lightstage.messages.rig import RigError, load_rig
 from lightstage.messages.types import Frame, FrameNotice, LightState, SessionStart
@@ -255,7 +256,7 @@ class CameraNode(NodeLogic):
         shot = self.backend.capture(state, settled_mono, exposure_s, bracket)
         if self.params["mono"] and shot.image.ndim == 3:
             dtype = shot.image.dtype
-            grey = shot.image.mean(axis=2)
+            grey = channel_mean(shot.image)
             shot.image = np.rint(grey).astype(dtype) if dtype.kind == "u" else grey.astype(dtype)
         if self.params["black_level"] < 0:  # measured on a dark frame as this backend delivers it (binned too)
             shot.black_level = self.black_level

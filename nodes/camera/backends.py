@@ -38,7 +38,7 @@ def sleep_until(deadline: float) -> None:
     if left > SPIN_S:
         time.sleep(left - SPIN_S)
     while time.monotonic() < deadline:
-        pass
+        os.sched_yield()
 
 
 class CameraUnavailable(RuntimeError):

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from lightstage.messages.colour import channel_mean
+
 
 def next_exposure(shots: list[tuple[float, np.ndarray]], *, black: float, white: float, e_per_dn: float = 0.0,
                   read_noise_dn: float = 0.0, ratio: float = 4.0, headroom: float = 0.9, snr_min: float = 10.0,
@@ -36,7 +38,7 @@ def next_exposure(shots: list[tuple[float, np.ndarray]], *, black: float, white:
         return None
     signal = img_long.astype(np.float64) - black
     if signal.ndim == 3:
-        signal = signal.mean(axis=2)
+        signal = channel_mean(signal)
     lit = signal[signal > 5 * max(read_noise_dn, 1.0)]
     if lit.size == 0:
         return None  # nothing is lit: a longer exposure would not find an object either

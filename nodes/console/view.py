@@ -9,7 +9,7 @@ import base64
 
 import numpy as np
 
-from lightstage.messages.colour import srgb_encode
+from lightstage.messages.colour import any_channel, channel_mean, srgb_encode
 from lightstage.messages.types import VECTOR_MAPS
 
 SATURATED = 0.98  # of the white level: shown red in the preview
@@ -38,8 +38,8 @@ def frame_preview(image: np.ndarray, black: float, white: float, width: int) -> 
     lin = (small - black) / max(white - black, 1e-12)
     sat = small >= black + SATURATED * (white - black)
     if sat.ndim == 3:
-        sat = sat.any(axis=-1)
-    mono = lin.mean(axis=-1) if lin.ndim == 3 else lin
+        sat = any_channel(sat)
+    mono = channel_mean(lin) if lin.ndim == 3 else lin
     hist, _ = np.histogram(np.clip(mono, 0, 1), bins=HISTOGRAM_BINS, range=(0.0, 1.0))
     rgb = srgb_encode(lin if lin.ndim == 3 else np.repeat(lin[..., None], 3, axis=-1))
     rgb8 = np.rint(np.clip(rgb, 0, 1) * 255).astype(np.uint8)

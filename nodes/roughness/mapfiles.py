@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lightstage.messages.colour import REC709, srgb_encode
+from lightstage.messages.colour import REC709, all_channels, any_channel, srgb_encode
 from lightstage.messages.types import VECTOR_MAPS
 
 PREVIEW_LINEAR = {"sigma": 0.6, "beckmann_m": 1.0, "ggx_alpha": 1.0, "m_uncertainty": 0.1, "lobe_tail": 1.0, "lobe_tail_uncertainty": 1.0, "beckmann_m1": 1.0, "beckmann_m2": 1.0,
@@ -74,7 +74,7 @@ def fill_unmeasured(name: str, arr: np.ndarray) -> np.ndarray:
         return arr
     out = arr.copy()
     if arr.ndim == 3 and name in FILL:
-        rows = bad.any(axis=-1)
+        rows = any_channel(bad)
         out[rows] = np.asarray(FILL[name], dtype=arr.dtype)
     else:
         out[bad] = 0
@@ -261,7 +261,7 @@ def colour_space(sidecar: dict) -> dict:
 
 def _median_fill(arr: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """``arr`` with the pixels outside ``valid`` (and non-finite ones) set to the median of the valid ones."""
-    ok = valid & (np.all(np.isfinite(arr), axis=-1) if arr.ndim == 3 else np.isfinite(arr))
+    ok = valid & (all_channels(np.isfinite(arr)) if arr.ndim == 3 else np.isfinite(arr))
     out = arr.astype(np.float32, copy=True)
     fill = np.median(arr[ok], axis=0) if ok.any() else np.zeros(arr.shape[2:], np.float32)
     out[~ok] = fill

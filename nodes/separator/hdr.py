@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lightstage.messages.colour import any_channel
+
 
 class MergeError(ValueError):
     """Brackets that cannot be merged (the message names them)."""
@@ -87,7 +89,7 @@ def _merge_tile(params, sl, out, saturated, scale) -> None:
     for f, inv_s, black, white, _, _, _ in params:
         z = f.image[sl]
         c = z >= white
-        clipped.append(c if c.ndim == 2 else c.any(axis=2))
+        clipped.append(c if c.ndim == 2 else any_channel(c))
         v = z.astype(f32)
         v -= black
         v *= inv_s

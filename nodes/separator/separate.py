@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lightstage.messages.colour import any_channel
 from lightstage.messages.types import worse_linearity
 
 
@@ -41,9 +42,14 @@ class Separated:
     linearity: str = "linear"
 
 
+def _scale(frame) -> float:
+    """DN per linear unit: exposure * gain * radiance_scale (1 when uncalibrated)."""
+    return frame.exposure_s * frame.gain * (frame.radiance_scale if frame.radiance_scale > 0 else 1.0)
+
+
 def linear(frame) -> tuple[np.ndarray, float]:
     """(image - black) / (exposure * gain * radiance_scale) as float32, and that divisor."""
-    scale = frame.exposure_s * frame.gain * (frame.radiance_scale if frame.radiance_scale > 0 else 1.0)
+    scale = _scale(frame)
     img = frame.image.astype(np.float32)
     img -= np.float32(frame.black_level)
     img *= np.float32(1.0 / scale)
@@ -67,12 +73,27 @@ def separate(cross, parallel, *, specular_leak: float = 0.0, diffuse_leak: float
              exposure_rtol: float = 1e-6) -> Separated:
     """Separate a pair of Frame messages."""
     check_pair(cross, parallel, exposure_rtol=exposure_rtol)
-    c, scale = linear(cross)
-    p, _ = linear(parallel)
-    sat = (cross.image >= cross.white_level) | (parallel.image >= parallel.white_level)
+    scale = _scale(cross)
+    if scale == _scale(parallel) and cross.black_level == parallel.black_level:
+        # S_m = (p - c) / scale (the black levels cancel) and D_m = 2 (c - black) / scale in 4 passes over the
+        # pixels instead of 8. D_m is linear()'s to the bit; S_m within float32 rounding of it, and the more
+        # exact (integer DN below 2^24 subtract exactly in float32)
+        inv = np.float32(1.0 / scale)
+        s_m = np.subtract(parallel.image, cross.image, dtype=np.float32)
+        s_m *= inv
+        d_m = np.subtract(cross.image, np.float32(cross.black_level), dtype=np.float32)
+        d_m *= np.float32(2.0) * inv
+    else:  # frames scaled apart (another gain, a black level of their own)
+        c, _ = linear(cross)
+        s_m, _ = linear(parallel)
+        s_m -= c
+        d_m = c
+        d_m *= np.float32(2.0)
+    sat = cross.image >= cross.white_level
+    sat |= parallel.image >= parallel.white_level
     if sat.ndim == 3:
-        sat = sat.any(axis=2)
-    out = separate_linear(c, p, sat, specular_leak=specular_leak, diffuse_leak=diffuse_leak)
+        sat = any_channel(sat)
+    out = _unmix(s_m, d_m, sat, specular_leak, diffuse_leak)
     out.units = "radiance" if cross.radiance_scale > 0 else "dn_per_s"
     # the sensor model in the separated units; integer pixels add their quantisation step
     out.noise = dict(cross.noise, dn_per_unit=scale)
@@ -121,6 +142,12 @@ def separate_linear(c: np.ndarray, p: np.ndarray, saturated: np.ndarray, *, spec
     s_m -= c  # in place: p is ours (a converted copy)
     d_m = c
     d_m *= np.float32(2.0)
+    return _unmix(s_m, d_m, saturated, specular_leak, diffuse_leak)
+
+
+def _unmix(s_m: np.ndarray, d_m: np.ndarray, saturated: np.ndarray, specular_leak: float,
+           diffuse_leak: float) -> Separated:
+    """S and D from the measured S_m = P - C and D_m = 2 C (consumed: the result may reuse them)."""
     if specular_leak or diffuse_leak:
         e, d = specular_leak, diffuse_leak
         det = 1.0 - e - 2.0 * e * d

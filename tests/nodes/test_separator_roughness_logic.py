@@ -49,6 +49,30 @@ def test_separate_formula_and_leak_inversion():
     assert sep.specular.min() < 0, "specular stays signed"
 
 
+@pytest.mark.parametrize("gain, black", [(1.0, 10.0), (2.0, 10.0), (1.0, 14.0)])
+def test_separate_rgb_integer_frames_by_either_path(gain, black):
+    """One scale and black level for both frames (their difference taken as integers) or each its own (each made
+    linear first): both give S = P - C and D = 2 C of the linear images, and a pixel clipped in any channel of
+    either frame is saturated."""
+    rng = np.random.default_rng(1)
+    c_dn = rng.integers(10, 1000, (16, 12, 3)).astype(np.uint16)
+    p_dn = rng.integers(10, 1001, (16, 12, 3)).astype(np.uint16)
+    c_dn[2, 3, 1] = 1000  # clipped in one channel of the cross frame
+    p_dn[5, 7, 2] = 1000  # and of the parallel one
+    c, p = frame("x", "cross", c_dn), frame("x", "parallel", p_dn)
+    p.gain, p.black_level = gain, black
+    sep = separate(c, p)
+    lin_c = (c_dn.astype(np.float64) - 10.0) / 0.01
+    lin_p = (p_dn.astype(np.float64) - black) / (0.01 * gain)
+    assert sep.specular.dtype == sep.diffuse.dtype == np.float32
+    assert np.allclose(sep.specular, lin_p - lin_c, rtol=1e-6, atol=1e-6 * np.abs(lin_p).max())  # float32 rounding
+    assert np.allclose(sep.diffuse, 2 * lin_c, rtol=1e-6)
+    want = np.zeros((16, 12), np.uint8)
+    want[2, 3] = want[5, 7] = 1
+    want[(c_dn >= 1000).any(-1) | (p_dn >= 1000).any(-1)] = 1
+    assert np.array_equal(sep.saturated, want) and sep.saturated.sum() >= 2
+
+
 def test_separate_rejects_mismatches_naming_the_frames():
     img = np.zeros((8, 8), np.uint16)
     with pytest.raises(PairError, match=r"cam0/x \(session s1, steps 1 and 8\): cross is \(8, 8\), parallel \(8, 9\)"):

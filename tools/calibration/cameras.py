@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lightstage.messages.colour import channel_mean
 from lightstage.messages.geometry import from_opencv_intrinsics
 from lightstage.messages.targets import Board
 from .frames import CalibrationError
@@ -66,7 +67,7 @@ def detect(image: np.ndarray, board: Board) -> Detection | None:
     import cv2
     from .frames import to_u8
 
-    grey = image.mean(axis=-1) if image.ndim == 3 else image
+    grey = channel_mean(image) if image.ndim == 3 else image
     image_u8 = to_u8(grey)
     refine_grey = grey / max(float(np.percentile(grey, 99.5)), 1e-12)
     params = cv2.aruco.CharucoParameters()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lightstage.messages.colour import any_channel, channel_mean
 from lightstage.messages.types import Frame, SessionStart
 
 
@@ -49,7 +50,7 @@ def linear_image(frames: list[Frame]) -> tuple[np.ndarray, np.ndarray]:
     f = frames[0]
     img, _ = linear(f)
     sat = f.image >= f.white_level
-    return img, (sat.any(axis=-1) if sat.ndim == 3 else sat)
+    return img, (any_channel(sat) if sat.ndim == 3 else sat)
 
 
 def from_frames(start: SessionStart, frames) -> SessionShots:
@@ -126,7 +127,7 @@ def read_session(recording: str | Path, session: str | None = None) -> SessionSh
 
 def to_u8(img: np.ndarray, mask: np.ndarray | None = None, percentile: float = 99.5) -> np.ndarray:
     """A linear image scaled to 8 bits for a detector (its bright percentile at 240)."""
-    grey = img.mean(axis=-1) if img.ndim == 3 else img
+    grey = channel_mean(img) if img.ndim == 3 else img
     vals = grey[mask] if mask is not None else grey
     top = float(np.percentile(vals[np.isfinite(vals)], percentile)) if vals.size else 1.0
     return np.clip(grey * (240.0 / max(top, 1e-12)), 0, 255).astype(np.uint8)

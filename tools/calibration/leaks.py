@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from lightstage.messages.colour import channel_mean
+
 from .fixture import CameraGeometry, ball_pixels
 from .frames import CalibrationError
 
@@ -19,7 +21,7 @@ MAX_VIEW_DEG = 60.0
 
 
 def _ball_values(img: np.ndarray, ball) -> np.ndarray:
-    grey = img.mean(axis=-1) if img.ndim == 3 else img
+    grey = channel_mean(img) if img.ndim == 3 else img
     use = ball.cos_view > np.cos(np.radians(MAX_VIEW_DEG))
     return grey.reshape(-1)[ball.index[use]].astype(np.float64)
 

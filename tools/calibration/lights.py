@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lightstage.messages.colour import channel_mean
 from lightstage.messages.geometry import rays_at
 from lightstage.messages.patterns import olat_pattern
 from .fixture import BallPixels, CameraGeometry, ball_pixels
@@ -63,7 +64,7 @@ class Highlight:
 def highlight(image: np.ndarray, ball: BallPixels, cam: CameraGeometry) -> Highlight | None:
     """The highlight of one ball in one OLAT photograph (mono linear image); None if the ball is dark."""
     h, w = image.shape[:2]
-    grey = image if image.ndim == 2 else image.mean(axis=-1)
+    grey = image if image.ndim == 2 else channel_mean(image)
     I = grey.reshape(-1)[ball.index].astype(np.float64)
     if I.size == 0:
         return None
@@ -315,7 +316,7 @@ def olat_images(shots, polarization: str) -> dict[int, np.ndarray]:
     for (pattern, pol), img in shots.images.items():
         if pol == polarization and pattern.startswith("led:"):
             k = int(pattern[4:])
-            out[k] = img.mean(axis=-1) if img.ndim == 3 else img
+            out[k] = channel_mean(img) if img.ndim == 3 else img
     return out
 
 
