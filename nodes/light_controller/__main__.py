@@ -58,6 +58,9 @@ class LightController(NodeLogic):
         self.sequencer = sq.Sequencer(sq.Timing(p["settle_s"], p["frame_timeout_s"], p["ready_timeout_s"],
                                                 p["reruns"]))
         self.driver = Driver(self.ctx, self.sequencer, self._execute)
+        self.awaited: tuple | None = None  # (session, step, its latch on ctx.monotonic()): the notices it waits for
+        self.notices_after: float | None = None  # the last step's last notice, this long after its latch
+        self.wake_timer = None
         self.sessions_started = 0
         self._refused: str | None = None
         self.keepalive = self.ctx.call_every(p["keepalive_s"], self._keepalive)
@@ -134,9 +137,11 @@ class LightController(NodeLogic):
                                                  pattern=action.pattern, polarization=action.polarization,
                                                  bit_depth=p["bit_depth"], attempt=action.attempt, levels=levels,
                                                  session=action.session, capture_ns=action.latched_ns))
+            self._await_notices(action.session, action.step)
         elif isinstance(action, sq.LightsOff):
             self._lights_off(action.why)
         elif isinstance(action, sq.PublishEnd):
+            self._await_notices(None)
             self.ctx.publish("end", SessionEnd(status=action.status, reason=action.reason,
                                                steps_total=action.steps_total, steps_done=action.steps_done,
                                                frames_expected=action.frames_expected,
@@ -153,6 +158,22 @@ class LightController(NodeLogic):
         else:
             raise TypeError(f"unknown action {action!r}")
         return None
+
+    def _await_notices(self, session: str | None, step: int = -1) -> None:
+        """Stay awake (``spin_s``) around when this step's notices are due: as long after its latch as the last
+        step's came (the first step of a session has no estimate). None: no step is waited for."""
+        self.ctx.stay_awake(0.0)
+        if self.wake_timer is not None:
+            self.wake_timer.cancel()
+            self.wake_timer = None
+        if session is None or (self.awaited is not None and self.awaited[0] != session):
+            self.notices_after = None  # another session may expose for another time
+        now = self.ctx.monotonic()
+        self.awaited = None if session is None else (session, step, now)
+        spin, after = self.params["spin_s"], self.notices_after
+        if session is not None and spin > 0 and after is not None:
+            self.wake_timer = self.ctx.call_later(max(0.0, after - spin),
+                                                  lambda: self.ctx.stay_awake(now + after + spin))
 
     def _feed(self, event) -> None:
         """Feed the machine; a refusal becomes the command's error."""
@@ -232,6 +253,8 @@ class LightController(NodeLogic):
         if not isinstance(msg, FrameNotice):
             return
         source, pub_id = (meta.source, meta.pub_id) if meta is not None else (None, 0)
+        if self.awaited is not None and (msg.session, msg.step) == self.awaited[:2] and msg.status == "ok":
+            self.notices_after = self.ctx.monotonic() - self.awaited[2]  # the last camera's overwrites
         if msg.step == FrameNotice.READY:
             self.driver.feed(sq.Ready(msg.session, msg.camera, msg.status == "ok", msg.detail, source, pub_id,
                                       preparing=msg.status == "preparing"))

@@ -20,6 +20,9 @@ SPEC = NodeSpec(
         "cameras": Param("list", ["cam0"], "cameras that must deliver a frame for every step"),
         "settle_s": Param("float", 0.0, "how long the LEDs take to show a latched state: the cameras expose from "
                           "this long after the latch (the state is announced at the latch)", minimum=0.0),
+        "spin_s": Param("float", 0.001, "poll without sleeping from this long before a step's notices are due (as "
+                        "long after its latch as the previous step's last one came) to this long after: they are read "
+                        "as they arrive, not once the node's thread is woken (~0.1 ms later); 0: sleep", minimum=0.0),
         "frame_timeout_s": Param("float", 20.0, "wait this long for every camera's frame, then retry once",
                                  minimum=0.01),
         "ready_timeout_s": Param("float", 120.0, "wait this long for every camera to be ready for a session before "

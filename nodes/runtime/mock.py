@@ -33,6 +33,7 @@ class MockContext(Context):
         self._pub_id = new_pub_id()
         self.stopped: str | None = None
         self.health = (True, "")
+        self.awake_until = 0.0  # stay_awake
         self.roundtrip = roundtrip  # encode+decode every publish, as the wire would
 
     def _sink(self, level, event, text, fields):
@@ -90,6 +91,10 @@ class MockContext(Context):
 
     def set_health(self, ok: bool, detail: str = "") -> None:
         self.health = (ok, detail)
+
+    def stay_awake(self, until: float) -> None:
+        """Recorded (``awake_until``): the mock's loop never sleeps."""
+        self.awake_until = until
 
     def run_in_background(self, job, done) -> None:
         """Runs the job at once (tests see its outcome synchronously)."""

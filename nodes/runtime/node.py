@@ -213,6 +213,12 @@ class Context:
         """Say whether the node can do its job (a camera without its device cannot); the launcher shows it."""
         raise NotImplementedError
 
+    def stay_awake(self, until: float) -> None:
+        """Poll without sleeping until ``until`` (:meth:`monotonic` seconds; 0 or a time past ends it): a
+        message expected before then is read as it arrives, not once the sleeping thread is woken (~0.1 ms
+        later on these machines). Costs a core's time while it lasts: for windows of a few milliseconds."""
+        raise NotImplementedError
+
     def now_ns(self) -> int:
         return time.time_ns()
 
@@ -242,6 +248,7 @@ class NodeRunner(Context):
         self._exit_code = 0
         self._timers: list[tuple[float, int, Timer]] = []
         self._tick = itertools.count()
+        self._awake_until = 0.0  # stay_awake
         self._in_log_publish = False
         self._ready_sent = False
         self._graph_ready = False
@@ -315,6 +322,9 @@ class NodeRunner(Context):
         t = Timer(time.monotonic() + period_s, fn, period_s)
         heapq.heappush(self._timers, (t.due, next(self._tick), t))
         return t
+
+    def stay_awake(self, until: float) -> None:
+        self._awake_until = until
 
     def set_health(self, ok: bool, detail: str = "") -> None:
         if self._health != (ok, detail):
@@ -620,12 +630,17 @@ class NodeRunner(Context):
                 # poll counts whole milliseconds: wake at or before the deadline, then poll without
                 # waiting for the rest of it (a timer then runs ~0.1 ms late, not up to 1 ms)
                 timeout_ms = max(0, min(timeout_ms, int((self._timers[0][0] - time.monotonic()) * 1000)))
+            awake = self._awake_until > time.monotonic()
+            if awake:
+                timeout_ms = 0
             try:
                 events = dict(poller.poll(timeout_ms))
             except zmq.ZMQError as exc:
                 if exc.errno == zmq.ETERM:
                     break
                 raise
+            if awake and not events:
+                os.sched_yield()  # the core's other runnable threads (a camera's, an I/O thread) go first
             if self._wake_r in events:
                 try:
                     os.read(self._wake_r, 4096)

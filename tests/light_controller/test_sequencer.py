@@ -96,3 +96,43 @@ def test_a_camera_gone_for_good_refuses_sessions_until_it_starts_again():
         node.start_session()
     node.on_peer_restarted("cam1", "its host compute's launcher was restarted", [session_topic])
     assert node.start_session() and node.session is not None
+
+
+def test_the_controller_stays_awake_around_when_a_steps_notices_are_due():
+    """``spin_s``: a step's notices are expected as long after its latch as the last step's last one came; the
+    node polls without sleeping from spin_s before that to spin_s after, and not for a session's first step
+    (nothing to go by), nor once the step's notices came, nor after the session's end, nor with spin_s 0."""
+    ctx, node = controller(spin_s=0.001)
+    sid = node.start_session()
+    for cam in ("cam0", "cam1"):
+        node.on_message("notices", notice(cam, sid, FrameNotice.READY), None)
+    ctx.advance(0.0)
+    assert [s.step for s in ctx.of("state")] == [0]
+    ctx.advance(0.12)
+    assert ctx.awake_until == 0.0  # step 0: no estimate
+    node.on_message("notices", notice("cam0", sid, 0), None)
+    ctx.advance(0.0005)
+    node.on_message("notices", notice("cam1", sid, 0), None)  # the last notice, 0.1205 s after the latch
+    latch1 = ctx.monotonic()
+    assert [s.step for s in ctx.of("state")] == [0, 1] and ctx.awake_until == 0.0
+    ctx.advance(0.1195 - 1e-6)
+    assert ctx.awake_until == 0.0  # asleep until spin_s before the notices are due
+    ctx.advance(2e-6)
+    assert ctx.awake_until == pytest.approx(latch1 + 0.1205 + 0.001)
+    for cam in ("cam0", "cam1"):
+        node.on_message("notices", notice(cam, sid, 1), None)
+    assert [s.step for s in ctx.of("state")] == [0, 1, 2] and ctx.awake_until == 0.0  # they came: asleep again
+    node.on_command("abort", {})
+    ctx.advance(1.0)
+    assert ctx.of("end") and ctx.awake_until == 0.0
+
+    ctx, node = controller(spin_s=0.0)
+    sid = node.start_session()
+    for cam in ("cam0", "cam1"):
+        node.on_message("notices", notice(cam, sid, FrameNotice.READY), None)
+    for step in (0, 1):
+        ctx.advance(0.12)
+        for cam in ("cam0", "cam1"):
+            node.on_message("notices", notice(cam, sid, step), None)
+    ctx.advance(0.2)
+    assert len(ctx.of("state")) == 3 and ctx.awake_until == 0.0
