@@ -15,6 +15,9 @@ def test_the_capture_benchmark_measures_a_real_graph(run_dir):
     assert 0 < r["added_ms_mean"] < 50  # generous: the machine may be busy with other tests
     parts = r["camera_side_ms"] + r["light_side_ms"] + r["first_exposure_late_ms"]
     assert abs(parts + r["camera_spread_ms"] - r["added_ms_mean"]) < 0.05  # the split adds up
+    slow = r["slowest_step"]  # and so does the slowest step's, which is no faster than the mean or the p95
+    assert slow["added_ms"] == r["added_ms_max"] >= r["added_ms_p95"] and 0 <= slow["step"] < 13
+    assert abs(sum(v for k, v in slow.items() if k not in ("step", "added_ms")) - slow["added_ms"]) < 0.05
     # the state is announced as the lights latch, well within the 10 ms they take to settle
     assert 0 <= r["latch_to_state_ms"] < 10 and r["first_exposure_late_ms"] >= 0
     assert r["last_photo_to_maps_s"] is not None and 0 < r["last_photo_to_maps_s"] < 60

@@ -18,7 +18,7 @@ between two latches; what the software adds is the difference, split into the fi
 they latch, so its way to the cameras overlaps the settle time and counts only where it is longer, plus the
 camera's wake-up), the spread between the cameras' photographs, the camera side (last photograph taken ->
 its frame published) and the light side (frame out -> next pattern latched: the notice, the
-sequencer, the LED command). Beside them, not part of the sum: the state's way out (latch -> announced). Also: drops on every subscription (reliable and latest), frames the
+sequencer, the LED command); each session's slowest step is split the same way (``slowest_step``). Beside them, not part of the sum: the state's way out (latch -> announced). Also: drops on every subscription (reliable and latest), frames the
 simulator computed later than its sensor would have delivered them (``late_frames``: then the numbers
 include simulation time, and say so), and the time from the last photograph to the last camera's maps on
 disk with the lowest valid fraction among the cameras' maps (``--no-maps``: no roughness node). Beside them, in the same run, the machine's floor: a small message
@@ -162,6 +162,11 @@ def measure_session(items: list, session: str, cameras: int, settle_s: float, se
             "first_exposure_late_ms": round(1e3 * float(np.mean(first_late)), 2),
             "latch_to_state_ms": round(1e3 * float(np.mean(state_out)), 2),
             "camera_spread_ms": round(1e3 * float(np.mean(spread)), 2),
+            # the slowest step, split the same way: where an outlier's time went
+            "slowest_step": {"step": int(steps[int(np.argmax(added))]), "added_ms": round(1e3 * float(np.max(added)), 2),
+                             **{k: round(1e3 * float(v[int(np.argmax(added))]), 2) for k, v in
+                                (("first_exposure_late_ms", first_late), ("camera_spread_ms", spread),
+                                 ("camera_side_ms", camera_side), ("light_side_ms", light_side))}},
             # what the maps are worth: a bench of saturated photographs would time maps nobody can use
             "maps_valid_fraction": min((float(m.fields.get("valid_fraction", -1.0)) for m in written), default=None),
             "last_photo_to_maps_s": round((max(maps) - last_photo) / 1e9, 3) if maps and len(maps) >= cameras
