@@ -74,6 +74,10 @@ def separate(cross, parallel, *, specular_leak: float = 0.0, diffuse_leak: float
     """Separate a pair of Frame messages."""
     check_pair(cross, parallel, exposure_rtol=exposure_rtol)
     scale = _scale(cross)
+    sat = cross.image >= cross.white_level
+    sat |= parallel.image >= parallel.white_level
+    if sat.ndim == 3:
+        sat = any_channel(sat)
     if scale == _scale(parallel) and cross.black_level == parallel.black_level:
         # S_m = (p - c) / scale (the black levels cancel) and D_m = 2 (c - black) / scale in 4 passes over the
         # pixels instead of 8. D_m is linear()'s to the bit; S_m within float32 rounding of it, and the more
@@ -83,17 +87,10 @@ def separate(cross, parallel, *, specular_leak: float = 0.0, diffuse_leak: float
         s_m *= inv
         d_m = np.subtract(cross.image, np.float32(cross.black_level), dtype=np.float32)
         d_m *= np.float32(2.0) * inv
+        out = _unmix(s_m, d_m, sat, specular_leak, diffuse_leak)
     else:  # frames scaled apart (another gain, a black level of their own)
-        c, _ = linear(cross)
-        s_m, _ = linear(parallel)
-        s_m -= c
-        d_m = c
-        d_m *= np.float32(2.0)
-    sat = cross.image >= cross.white_level
-    sat |= parallel.image >= parallel.white_level
-    if sat.ndim == 3:
-        sat = any_channel(sat)
-    out = _unmix(s_m, d_m, sat, specular_leak, diffuse_leak)
+        out = separate_linear(linear(cross)[0], linear(parallel)[0], sat, specular_leak=specular_leak,
+                              diffuse_leak=diffuse_leak)
     out.units = "radiance" if cross.radiance_scale > 0 else "dn_per_s"
     # the sensor model in the separated units; integer pixels add their quantisation step
     out.noise = dict(cross.noise, dn_per_unit=scale)

@@ -150,6 +150,7 @@ def measure_session(items: list, session: str, cameras: int, settle_s: float, se
     camera_side = np.array([max(out[k]) - max(shot[k]) for k in steps[:-1]]) / 1e9
     light_side = np.array([latch[k1] - max(out[k]) for k, k1 in zip(steps[:-1], steps[1:])]) / 1e9
     added = period - hardware_s
+    worst = int(np.argmax(added))
     last_photo = max(max(shot[k]) for k in steps)
     return {"steps": len(steps), "patterns_per_s": round(1.0 / float(np.mean(period)), 3),
             "step_period_ms": round(1e3 * float(np.mean(period)), 2),
@@ -163,8 +164,8 @@ def measure_session(items: list, session: str, cameras: int, settle_s: float, se
             "latch_to_state_ms": round(1e3 * float(np.mean(state_out)), 2),
             "camera_spread_ms": round(1e3 * float(np.mean(spread)), 2),
             # the slowest step, split the same way: where an outlier's time went
-            "slowest_step": {"step": int(steps[int(np.argmax(added))]), "added_ms": round(1e3 * float(np.max(added)), 2),
-                             **{k: round(1e3 * float(v[int(np.argmax(added))]), 2) for k, v in
+            "slowest_step": {"step": int(steps[worst]), "added_ms": round(1e3 * float(added[worst]), 2),
+                             **{k: round(1e3 * float(v[worst]), 2) for k, v in
                                 (("first_exposure_late_ms", first_late), ("camera_spread_ms", spread),
                                  ("camera_side_ms", camera_side), ("light_side_ms", light_side))}},
             # what the maps are worth: a bench of saturated photographs would time maps nobody can use
