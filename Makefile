@@ -18,8 +18,9 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,pylon]'
-	@echo "compiling the estimator's kernel (once; numba caches it)"
+	@echo "compiling the estimator's and the separator's kernels (once; numba caches them)"
 	$(BIN)/python -m lightstage.nodes.roughness.fused
+	$(BIN)/python -m lightstage.nodes.separator.fused
 	@touch $(STAMP)
 
 install: $(STAMP)

@@ -21,6 +21,7 @@ import numpy as np
 
 from lightstage.messages.colour import any_channel
 from lightstage.messages.types import worse_linearity
+from . import fused
 
 
 class PairError(ValueError):
@@ -70,27 +71,29 @@ def check_pair(cross, parallel, *, exposure_rtol: float = 1e-6) -> None:
 
 
 def separate(cross, parallel, *, specular_leak: float = 0.0, diffuse_leak: float = 0.0,
-             exposure_rtol: float = 1e-6) -> Separated:
-    """Separate a pair of Frame messages."""
+             exposure_rtol: float = 1e-6, kernel: str = "fused") -> Separated:
+    """Separate a pair of Frame messages.
+
+    ``kernel``: ``"fused"`` (the compiled pass of ``fused.py`` where it is ready and applies, else numpy) or
+    ``"numpy"`` (the reference, equal to the bit; ~2x the time in ``tools.bench.separate``).
+    """
+    if kernel not in ("fused", "numpy"):
+        raise ValueError(f"kernel must be 'fused' or 'numpy', got {kernel!r}")
     check_pair(cross, parallel, exposure_rtol=exposure_rtol)
     scale = _scale(cross)
-    sat = cross.image >= cross.white_level
-    sat |= parallel.image >= parallel.white_level
-    if sat.ndim == 3:
-        sat = any_channel(sat)
     if scale == _scale(parallel) and cross.black_level == parallel.black_level:
-        # S_m = (p - c) / scale (the black levels cancel) and D_m = 2 (c - black) / scale in 4 passes over the
-        # pixels instead of 8. D_m is linear()'s to the bit; S_m within float32 rounding of it, and the more
-        # exact (integer DN below 2^24 subtract exactly in float32)
+        # S_m = (p - c) / scale (the black levels cancel) and D_m = 2 (c - black) / scale. D_m is linear()'s to
+        # the bit; S_m within float32 rounding of it, and the more exact (integer DN below 2^24 subtract exactly
+        # in float32). The compiled pass (fused.py) where it is ready, else the same arithmetic in numpy.
         inv = np.float32(1.0 / scale)
-        s_m = np.subtract(parallel.image, cross.image, dtype=np.float32)
-        s_m *= inv
-        d_m = np.subtract(cross.image, np.float32(cross.black_level), dtype=np.float32)
-        d_m *= np.float32(2.0) * inv
-        out = _unmix(s_m, d_m, sat, specular_leak, diffuse_leak)
+        measured = None if kernel == "numpy" else fused.pair(cross.image, parallel.image, cross.white_level,
+                                                              parallel.white_level, cross.black_level, inv)
+        if measured is None:
+            measured = _pair_numpy(cross, parallel, inv)
+        out = _unmix(*measured, specular_leak, diffuse_leak)
     else:  # frames scaled apart (another gain, a black level of their own)
-        out = separate_linear(linear(cross)[0], linear(parallel)[0], sat, specular_leak=specular_leak,
-                              diffuse_leak=diffuse_leak)
+        out = separate_linear(linear(cross)[0], linear(parallel)[0], _saturated(cross, parallel),
+                              specular_leak=specular_leak, diffuse_leak=diffuse_leak)
     out.units = "radiance" if cross.radiance_scale > 0 else "dn_per_s"
     # the sensor model in the separated units; integer pixels add their quantisation step
     out.noise = dict(cross.noise, dn_per_unit=scale)
@@ -99,6 +102,22 @@ def separate(cross, parallel, *, specular_leak: float = 0.0, diffuse_leak: float
     out.dn_per_unit = scale
     out.linearity = worse_linearity(cross.linearity, parallel.linearity)
     return out
+
+
+def _saturated(cross, parallel) -> np.ndarray:
+    """(h, w) bool: clipped in any channel of either frame."""
+    sat = cross.image >= cross.white_level
+    sat |= parallel.image >= parallel.white_level
+    return any_channel(sat) if sat.ndim == 3 else sat
+
+
+def _pair_numpy(cross, parallel, inv: np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """fused.pair's outputs (S_m, D_m, saturated) in numpy: 4 passes over the pixels and the mask's 3."""
+    s_m = np.subtract(parallel.image, cross.image, dtype=np.float32)
+    s_m *= inv
+    d_m = np.subtract(cross.image, np.float32(cross.black_level), dtype=np.float32)
+    d_m *= np.float32(2.0) * inv
+    return s_m, d_m, _saturated(cross, parallel)
 
 
 def separate_sets(cross: list, parallel: list, *, specular_leak: float = 0.0, diffuse_leak: float = 0.0,
@@ -152,4 +171,4 @@ def _unmix(s_m: np.ndarray, d_m: np.ndarray, saturated: np.ndarray, specular_lea
         diff = (np.float32(1 - e) * d_m - np.float32(2 * e) * s_m) * np.float32(1 / det)
     else:
         spec, diff = s_m, d_m
-    return Separated(spec, diff, saturated.astype(np.uint8))
+    return Separated(spec, diff, saturated.astype(np.uint8, copy=False))

@@ -8,12 +8,14 @@ node's work for each pair: specular, diffuse, the saturation mask). Timed
 side by side, interleaved:
 
 * ``separate``: the separation, all its outputs, in fresh arrays as the node
-  makes them;
+  makes them, by the compiled pass (``nodes/separator/fused.py``, loaded
+  beforehand as the node loads it at its start);
+* ``numpy``: the same by the reference numpy passes (``kernel="numpy"``);
 * ``floor``: one pass that reads both frames once and writes both float32
   outputs once (``np.subtract`` and ``np.multiply`` casting into fresh
   arrays), the least any separation must move.
 
-Prints one JSON line with s/MP for both, their ratio, the per-repeat ratios.
+Prints one JSON line with s/MP for each, the ratios to the floor, the per-repeat ratios.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import time
 import numpy as np
 
 from lightstage.messages.types import Frame
+from lightstage.nodes.separator import fused
 from lightstage.nodes.separator.separate import separate
 
 
@@ -55,8 +58,10 @@ def main(argv=None) -> None:
     ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args(argv)
     cross, parallel = pair(args.megapixels, np.random.default_rng(0))
+    fused.load()
     separate(cross, parallel)  # warm-up
-    t_sep, t_floor = [], []
+    separate(cross, parallel, kernel="numpy")
+    t_sep, t_numpy, t_floor = [], [], []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         floor_pass(cross, parallel)
@@ -64,12 +69,17 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         separate(cross, parallel)
         t_sep.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        separate(cross, parallel, kernel="numpy")
+        t_numpy.append(time.perf_counter() - t0)
     mp = cross.image.shape[0] * cross.image.shape[1] / 1e6
-    sep, floor = statistics.median(t_sep), statistics.median(t_floor)
+    sep, num, floor = statistics.median(t_sep), statistics.median(t_numpy), statistics.median(t_floor)
     print(json.dumps({"benchmark": "separate", "megapixels": round(mp, 2), "channels": 3,
-                      "separate_s_per_MP": round(sep / mp, 4), "floor_s_per_MP": round(floor / mp, 4),
-                      "ratio_to_floor": round(sep / floor, 2),
-                      "ratios_per_repeat": [round(a / b, 2) for a, b in zip(t_sep, t_floor)]}))
+                      "separate_s_per_MP": round(sep / mp, 4), "numpy_s_per_MP": round(num / mp, 4),
+                      "floor_s_per_MP": round(floor / mp, 4), "ratio_to_floor": round(sep / floor, 2),
+                      "numpy_ratio_to_floor": round(num / floor, 2), "numpy_over_fused": round(num / sep, 2),
+                      "ratios_per_repeat": [round(a / b, 2) for a, b in zip(t_sep, t_floor)],
+                      "numpy_ratios_per_repeat": [round(a / b, 2) for a, b in zip(t_numpy, t_floor)]}))
 
 
 if __name__ == "__main__":

@@ -50,16 +50,19 @@ def say(text: str) -> None:
 
 def _load_kernel() -> None:
     """The estimator's compiled kernel, before the graph needs it: an installation that never compiled it (a
-    wheel from pip; ``make install`` does it) compiles it now, once, and says so rather than wait silently."""
+    wheel from pip; ``make install`` does it) compiles it now, once, and says so rather than wait silently. The
+    separator's too (~2 s), rather than in the node while the first frames come."""
     import threading
 
     from lightstage.nodes.roughness import fused
+    from lightstage.nodes.separator import fused as separator_fused
 
     notice = threading.Timer(2.0, say, ["compiling the estimator's kernel (the first run of this installation "
                                         "does, once: ~25 s; numba caches it)"])
     notice.start()
     try:
         fused.load()
+        separator_fused.load()
     finally:
         notice.cancel()
 
