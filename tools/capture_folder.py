@@ -461,7 +461,7 @@ def write_folder(folder: Path, shots, *, session: str, camera: str, layout: dict
 
 
 def process_folder(folder: Path, out_root: Path | None, *, workers: int | None = None, progress=None,
-                   write_textures: bool = False):
+                   write_textures: bool = False, exr_compression: str = "zip"):
     """A capture folder through the roughness node's own path: separation, then the pipeline.
 
     Returns (MapsResult, sidecar, CaptureFolder).
@@ -500,5 +500,5 @@ def process_folder(folder: Path, out_root: Path | None, *, workers: int | None =
                        distortion=distortion, decode_layout=rig.layout() if rig is not None else None,
                        channel_balance=rig.channel_balance() if rig is not None else None, emission=cap.emission)
     result, sidecar = process(info, frames, out_root=out_root, workers=workers, progress=progress,
-                              write_textures=write_textures)
+                              write_textures=write_textures, exr_compression=exr_compression)
     return result, sidecar, cap

@@ -114,7 +114,7 @@ class RoughnessNode(NodeLogic):
         def work():
             return process(info, job.frames, out_root=p["output_dir"] if p["write_files"] else None,
                            workers=p["workers"] or None, min_confidence=p["min_confidence"], progress=report,
-                           write_textures=p["write_textures"])
+                           write_textures=p["write_textures"], exr_compression=p["exr_compression"])
 
         def done(outcome, error) -> None:
             self.progress.pop(key, None)

@@ -3,7 +3,8 @@ the textures DCC tools expect.
 
 Folder ``<root>/<session>/<camera>/``:
 
-* ``<map>.exr``: float32, ZIP-compressed; single-channel maps as channel
+* ``<map>.exr``: float32, ZIP-compressed (or another lossless compression:
+  :data:`EXR_COMPRESSIONS`); single-channel maps as channel
   ``Y``, three-channel maps as ``R, G, B`` (normals: x, y, z of the unit
   vector in the world frame; diffuse albedo: linear R, G, B, with the
   ``chromaticities`` of its colour space when it is known: the simulator's is
@@ -81,14 +82,41 @@ def fill_unmeasured(name: str, arr: np.ndarray) -> np.ndarray:
     return out
 
 
+#: The EXR compressions a map can be written with, all lossless: name -> (OpenEXR's constant, what it costs). The
+#: costs are ``python -m lightstage.tools.bench.maps``'s: every file of a 2048^2 orange's session (13 EXRs and the
+#: PNG previews) on one thread, zip 7.2 s and 177 MB of EXR.
+EXR_COMPRESSIONS = {
+    "zip": ("ZIP_COMPRESSION", "what VFX pipelines expect; every EXR reader reads it"),
+    "rle": ("RLE_COMPRESSION", "0.64x zip's time, 1.18x its size; every EXR reader reads it"),
+    "none": ("NO_COMPRESSION", "0.58x zip's time, 1.8x its size; every EXR reader reads it"),
+    "zstd": ("ZSTD_COMPRESSION", "0.85x zip's time, 0.62x its size; readers of OpenEXR 3.5 and later"),
+    "htj2k": ("HTJ2K32_COMPRESSION", "0.69x zip's time, 0.56x its size; readers of OpenEXR 3.4 and later"),
+}
+
+
+def compression_constant(name: str):
+    """OpenEXR's constant for a name of :data:`EXR_COMPRESSIONS` (ValueError naming the choices, or the OpenEXR
+    version a compression needs, otherwise)."""
+    import OpenEXR
+
+    if name not in EXR_COMPRESSIONS:
+        raise ValueError(f"EXR compression {name!r} is not one of {', '.join(EXR_COMPRESSIONS)}")
+    constant = getattr(OpenEXR, EXR_COMPRESSIONS[name][0], None)
+    if constant is None:
+        raise ValueError(f"EXR compression {name!r} is not in this OpenEXR ({getattr(OpenEXR, '__version__', '?')}): "
+                         f"{EXR_COMPRESSIONS[name][1]}")
+    return constant
+
+
 def write_exr(path: Path, arr: np.ndarray, attributes: dict | None = None,
-              chromaticities: tuple[float, ...] | None = None) -> None:
+              chromaticities: tuple[float, ...] | None = None, compression: str = "zip") -> None:
     """One float32 map; ``attributes`` as ``lightstage_<key>`` strings; ``chromaticities`` (the standard EXR
-    attribute: red, green, blue, white x, y) for colour data in a known colour space."""
+    attribute: red, green, blue, white x, y) for colour data in a known colour space; ``compression`` one of
+    :data:`EXR_COMPRESSIONS`."""
     import OpenEXR
 
     arr = np.ascontiguousarray(arr, dtype=np.float32)
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header = {"compression": compression_constant(compression), "type": OpenEXR.scanlineimage}
     if chromaticities is not None:
         header["chromaticities"] = tuple(float(c) for c in chromaticities)
     for k, v in (attributes or {}).items():
@@ -192,7 +220,7 @@ def summarise(maps: dict) -> dict:
     return out
 
 
-def _write_map(folder: Path, name: str, maps: dict, attrs: dict, colour: dict) -> tuple[dict, dict]:
+def _write_map(folder: Path, name: str, maps: dict, attrs: dict, colour: dict, compression: str) -> tuple[dict, dict]:
     """One map's EXR (not for uint8 maps) and PNG preview: (its ``files`` entry, its preview scale)."""
     arr = maps[name]
     entry = {}
@@ -200,7 +228,7 @@ def _write_map(folder: Path, name: str, maps: dict, attrs: dict, colour: dict) -
         is_colour = name == "diffuse_albedo" and arr.ndim == 3
         write_exr(folder / f"{name}.exr", fill_unmeasured(name, arr),
                   {**attrs, "map": name, **({"colour_space": colour["name"]} if is_colour else {})},
-                  chromaticities=colour["chromaticities"] if is_colour else None)
+                  chromaticities=colour["chromaticities"] if is_colour else None, compression=compression)
         entry["exr"] = f"{name}.exr"
     shown = preview_mask(name, maps)
     scale = preview_scale(name, arr, shown)
@@ -211,20 +239,23 @@ def _write_map(folder: Path, name: str, maps: dict, attrs: dict, colour: dict) -
 
 
 def write_maps(folder: Path, maps: dict, sidecar: dict, progress=None, write_textures: bool = False,
-               workers: int | None = None) -> dict:
+               workers: int | None = None, exr_compression: str = "zip") -> dict:
     """Write every map (EXR + PNG preview) and the sidecar, and with ``write_textures`` the DCC textures;
     returns the sidecar as written. ``progress("write", maps_written, maps)`` is called as maps finish.
+    ``exr_compression``: one of :data:`EXR_COMPRESSIONS` (checked before anything is written).
 
     Maps are written by ``workers`` threads (default: one per core, at most 4): the EXR compression, the PNG
     encoding and numpy's loops release the GIL, and writing, not estimating, is most of the time from a
     session's last photograph to its maps on disk.
     """
+    compression_constant(exr_compression)  # an unknown or unavailable one is refused before any file
     folder.mkdir(parents=True, exist_ok=True)
     attrs = {k: sidecar.get(k, "") for k in ("session", "camera", "layout_hash", "lut_version")}
     colour = colour_space(sidecar)
     workers = min(4, os.cpu_count() or 1) if workers is None else max(1, workers)
     with ThreadPoolExecutor(workers) as pool:
-        written = {name: pool.submit(_write_map, folder, name, maps, attrs, colour) for name in maps}
+        written = {name: pool.submit(_write_map, folder, name, maps, attrs, colour, exr_compression)
+                   for name in maps}
         for i, _ in enumerate(as_completed(written.values())):
             if progress is not None and i + 1 < len(maps):
                 progress("write", i + 1, len(maps))
@@ -237,7 +268,7 @@ def write_maps(folder: Path, maps: dict, sidecar: dict, progress=None, write_tex
         "albedo_previews": "sRGB-encoded, 99.5th percentile at white (each preview's white: previews)",
         "previews": "background (flag no_signal) black; roughness, normal and lobe maps black outside valid",
         "roughness_model": "Torrance-Sparrow, Beckmann m (RMS slope) and GGX alpha; see messages/brdf.py",
-        "exr": "float32, ZIP; one channel Y or R, G, B",
+        "exr": f"float32, {exr_compression.upper()}; one channel Y or R, G, B",
         "unmeasured": FILL_POLICY,
         "colour": colour["name"]})
     if write_textures:

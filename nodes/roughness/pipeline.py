@@ -84,13 +84,15 @@ def program_and_lut(layout: Layout, patterns, bit_depth: int, decode_layout: Lay
 
 
 def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: int | None = None,
-            min_confidence: float = 0.5, progress=None, write_textures: bool = False) -> tuple[MapsResult, dict]:
+            min_confidence: float = 0.5, progress=None, write_textures: bool = False,
+            exr_compression: str = "zip") -> tuple[MapsResult, dict]:
     """Estimate the maps of one camera's session; write them under ``out_root`` if given.
 
     ``frames`` maps pattern id -> what the separator made of it: a SeparatedFrame message or the
     separator's ``Separated`` (``specular``, ``diffuse`` and ``saturated`` are used).
     ``progress(stage, done, total)``, if given, hears of the stages ``table``, ``estimate`` (tiles) and
-    ``write`` (maps) as they advance. ``write_textures`` adds the DCC textures (``mapfiles``).
+    ``write`` (maps) as they advance. ``write_textures`` adds the DCC textures (``mapfiles``);
+    ``exr_compression`` is the maps' (``mapfiles.EXR_COMPRESSIONS``).
     """
     t0 = time.monotonic()
     if progress is not None:
@@ -141,7 +143,7 @@ def process(info: SessionInfo, frames: dict, *, out_root: Path | None, workers: 
     if out_root is not None:
         folder = inside(out_root, check_session_id(info.session), path_component(info.camera, "camera name"))
         sidecar = write_maps(folder, result.maps, sidecar, progress=progress, write_textures=write_textures,
-                             workers=workers)
+                             workers=workers, exr_compression=exr_compression)
         sidecar["folder"] = str(Path(folder).resolve())  # absolute: the caller's working folder is not the node's
     return result, sidecar
 

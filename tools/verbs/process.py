@@ -11,6 +11,8 @@ from .common import fail
 
 
 def register(sub) -> None:
+    from lightstage.nodes.roughness.mapfiles import EXR_COMPRESSIONS
+
     p = sub.add_parser("process", help="maps from a capture folder (photographs + manifest.yaml)",
                        description="Compute the reflectance maps of a capture folder through the roughness node's "
                                    "own code path. The folder format is documented in the README "
@@ -20,6 +22,9 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=0, help="threads that estimate and write the maps (0: one per core)")
     p.add_argument("--textures", action="store_true", help="also write textures/ for DCC tools (base colour, GGX "
                    "roughness, specular, object- and tangent-space normal maps, OpenGL convention)")
+    p.add_argument("--exr-compression", choices=tuple(EXR_COMPRESSIONS), default="zip",
+                   help="the EXR maps' compression, all lossless: " + "; ".join(
+                       f"{k}: {why}" for k, (_, why) in EXR_COMPRESSIONS.items()))
     p.set_defaults(func=run)
 
 
@@ -34,7 +39,8 @@ def run(args) -> int:
         warnings.simplefilter("always")
         try:  # stages: read (photographs), table, estimate (tiles), write (maps)
             result, sidecar, cap = process_folder(folder, out, workers=args.workers or None, progress=bars,
-                                                  write_textures=args.textures)
+                                                  write_textures=args.textures,
+                                                  exr_compression=args.exr_compression)
         except (ManifestError, ValueError) as exc:
             bars.close()
             return fail(str(exc), 2)
