@@ -52,8 +52,9 @@ def _call(kernel, cross: np.ndarray, parallel: np.ndarray, white_c: float, white
 def load() -> bool:
     """Make the kernel ready in this process for every dtype of :data:`DTYPES`; True if it had to be compiled.
 
-    From numba's on-disk cache (``make install`` fills it) this takes ~0.2 s; an installation that never ran it
-    compiles, a few seconds, once. Until it is ready, :func:`pair` says None and the numpy passes run.
+    From numba's on-disk cache (``make install`` fills it) this takes ~1 s, most of it importing numba; an
+    installation that never ran it compiles, ~2 s more, once. Until it is ready, :func:`pair` says None and the
+    numpy passes run.
     """
     global _kernel
     with _lock:
