@@ -16,6 +16,7 @@ from lightstage.messages.types import Maps, SeparatedFrame, SessionEnd, SessionS
 from lightstage.nodes.runtime import NodeLogic, main
 from lightstage.nodes.runtime.machine import Driver, Tick
 from . import collect as co, fused
+from .mapfiles import compression_constant
 from .pipeline import SessionInfo, process, program_and_lut, session_info
 from .spec import SPEC
 
@@ -34,6 +35,12 @@ class RoughnessNode(NodeLogic):
                 self.ctx.log.error("roughness.config", f"cannot use the rig file: {exc}")
                 self.ctx.stop("bad configuration")
                 return
+        try:
+            compression_constant(p["exr_compression"])  # one this OpenEXR cannot write: said now, not per session
+        except ValueError as exc:
+            self.ctx.log.error("roughness.config", str(exc))
+            self.ctx.stop("bad configuration")
+            return
         self.progress: dict[tuple[str, str], dict] = {}  # (session, camera) -> stage, done, total, started
         self._progress_said: dict[tuple[str, str], tuple] = {}
         self.ctx.call_every(PROGRESS_PERIOD_S, self._log_progress)

@@ -92,6 +92,9 @@ EXR_COMPRESSIONS = {
     "zstd": ("ZSTD_COMPRESSION", "0.85x zip's time, 0.62x its size; readers of OpenEXR 3.5 and later"),
     "htj2k": ("HTJ2K32_COMPRESSION", "0.69x zip's time, 0.56x its size; readers of OpenEXR 3.4 and later"),
 }
+#: What the choice is, for the node's parameter and the command line.
+EXR_COMPRESSION_HELP = "the EXR maps' compression, all lossless: " + "; ".join(
+    f"{k}: {why}" for k, (_, why) in EXR_COMPRESSIONS.items())
 
 
 def compression_constant(name: str):

@@ -1,5 +1,5 @@
 from lightstage.nodes.runtime.spec import UNKNOWN_FRAME_BYTES, NodeSpec, Param, Pub, Sub
-from .mapfiles import EXR_COMPRESSIONS
+from .mapfiles import EXR_COMPRESSION_HELP, EXR_COMPRESSIONS
 
 SPEC = NodeSpec(
     type="roughness",
@@ -11,8 +11,7 @@ SPEC = NodeSpec(
         "write_files": Param("bool", True, "write EXR/PNG/JSON map files"),
         "write_textures": Param("bool", False, "also write textures/ for DCC tools: base colour, GGX perceptual "
                                 "roughness, specular, object- and tangent-space normal maps (OpenGL)"),
-        "exr_compression": Param("str", "zip", "the EXR maps' compression, all lossless: " + "; ".join(
-            f"{k}: {why}" for k, (_, why) in EXR_COMPRESSIONS.items()), choices=tuple(EXR_COMPRESSIONS)),
+        "exr_compression": Param("str", "zip", EXR_COMPRESSION_HELP, choices=tuple(EXR_COMPRESSIONS)),
         "publish_maps": Param("bool", True, "publish the Maps message (all arrays)"),
         "workers": Param("int", 0, "threads that estimate and write the maps (0: one per core)", minimum=0),
         "min_confidence": Param("float", 0.5, "confidence at which a pixel counts as valid", minimum=0.0,

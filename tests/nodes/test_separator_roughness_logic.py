@@ -204,3 +204,16 @@ def test_roughness_node_without_full_makes_no_maps(tmp_path, separated_session):
                                       frames_expected=14, frames_received=2, retries=0, session="s1"), None)
     ctx.advance(1.5)
     assert "roughness.no_maps" in ctx.events("error") and not ctx.of("maps")
+
+
+def test_roughness_refuses_at_start_an_exr_compression_its_openexr_cannot_write(tmp_path, monkeypatch):
+    from lightstage.nodes.roughness import mapfiles
+
+    # as an OpenEXR older than the compression would be: the binding lacks its constant
+    monkeypatch.setitem(mapfiles.EXR_COMPRESSIONS, "zstd", ("NO_SUCH_COMPRESSION", "readers of OpenEXR 3.5 and later"))
+    ctx = MockContext(ROUGH_SPEC, "roughness")
+    node = RoughnessNode(ctx, ROUGH_SPEC.resolve_params({"output_dir": str(tmp_path), "exr_compression": "zstd"}))
+    node.on_start()
+    assert ctx.stopped == "bad configuration"
+    [log] = [entry for entry in ctx.logs if entry["event"] == "roughness.config"]
+    assert log["level"] == "error" and "'zstd' is not in this OpenEXR" in log["text"] and "3.5" in log["text"]

@@ -11,7 +11,7 @@ from .common import fail
 
 
 def register(sub) -> None:
-    from lightstage.nodes.roughness.mapfiles import EXR_COMPRESSIONS
+    from lightstage.nodes.roughness.mapfiles import EXR_COMPRESSION_HELP, EXR_COMPRESSIONS
 
     p = sub.add_parser("process", help="maps from a capture folder (photographs + manifest.yaml)",
                        description="Compute the reflectance maps of a capture folder through the roughness node's "
@@ -23,8 +23,7 @@ def register(sub) -> None:
     p.add_argument("--textures", action="store_true", help="also write textures/ for DCC tools (base colour, GGX "
                    "roughness, specular, object- and tangent-space normal maps, OpenGL convention)")
     p.add_argument("--exr-compression", choices=tuple(EXR_COMPRESSIONS), default="zip",
-                   help="the EXR maps' compression, all lossless: " + "; ".join(
-                       f"{k}: {why}" for k, (_, why) in EXR_COMPRESSIONS.items()))
+                   help=EXR_COMPRESSION_HELP)
     p.set_defaults(func=run)
 
 
