@@ -433,8 +433,7 @@ def test_maps_written_on_threads_are_the_files_written_on_one(small, tmp_path):
         assert [d for _, d, _ in seen] == list(range(1, n + 1)) and {s for s, _, t in seen} == {"write"}
 
 
-@pytest.mark.parametrize("compression", ["rle", "none", "htj2k"])
-def test_maps_in_another_exr_compression_read_back_the_same_and_say_it(small, tmp_path, compression):
+def test_maps_in_another_exr_compression_read_back_the_same_and_say_it(small, tmp_path):
     """Every offered compression is lossless: each EXR reads back the map ZIP's reads back, its header names the
     compression chosen, and the sidecar says it."""
     import OpenEXR
@@ -443,26 +442,26 @@ def test_maps_in_another_exr_compression_read_back_the_same_and_say_it(small, tm
 
     result, side, _ = process_folder(small, None)
     zipped = write_maps(tmp_path / "zip", result.maps, side)
-    other = write_maps(tmp_path / compression, result.maps, side, exr_compression=compression)
-    exrs = {k: e["exr"] for k, e in other["files"].items() if "exr" in e}
-    assert exrs and exrs == {k: e["exr"] for k, e in zipped["files"].items() if "exr" in e}
-    for name, file in exrs.items():
-        a, b = read_exr(tmp_path / "zip" / file), read_exr(tmp_path / compression / file)
-        assert a.dtype == b.dtype == np.float32 and np.array_equal(a, b), name
-        with OpenEXR.File(str(tmp_path / compression / file)) as f:
-            assert f.header()["compression"] == compression_constant(compression), name
-    assert other["conventions"]["exr"].startswith(f"float32, {compression.upper()};")
     assert zipped["conventions"]["exr"].startswith("float32, ZIP;")
+    exrs = {k: e["exr"] for k, e in zipped["files"].items() if "exr" in e}
+    for compression in ("rle", "none", "htj2k"):
+        other = write_maps(tmp_path / compression, result.maps, side, exr_compression=compression)
+        assert exrs and exrs == {k: e["exr"] for k, e in other["files"].items() if "exr" in e}
+        for name, file in exrs.items():
+            a, b = read_exr(tmp_path / "zip" / file), read_exr(tmp_path / compression / file)
+            assert a.dtype == b.dtype == np.float32 and np.array_equal(a, b), (compression, name)
+            with OpenEXR.File(str(tmp_path / compression / file)) as f:
+                assert f.header()["compression"] == compression_constant(compression), (compression, name)
+        assert other["conventions"]["exr"].startswith(f"float32, {compression.upper()};")
 
 
-def test_an_unknown_exr_compression_is_refused_before_any_file(small, tmp_path):
+def test_an_unknown_exr_compression_is_refused_before_any_file(tmp_path):
     from lightstage.nodes.roughness.mapfiles import write_maps
     from lightstage.nodes.roughness.spec import SPEC
     from lightstage.nodes.runtime.spec import ParamError
 
-    result, side, _ = process_folder(small, None)
     with pytest.raises(ValueError, match=r"EXR compression 'b44' is not one of zip, rle, none, zstd, htj2k"):
-        write_maps(tmp_path / "maps", result.maps, side, exr_compression="b44")
+        write_maps(tmp_path / "maps", {}, {}, exr_compression="b44")
     assert not (tmp_path / "maps").exists()
     with pytest.raises(ParamError, match="exr_compression"):
         SPEC.params["exr_compression"].check("exr_compression", "b44")
