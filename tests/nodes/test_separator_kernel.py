@@ -75,3 +75,21 @@ def test_before_the_kernel_is_ready_numpy_separates(monkeypatch):
     assert not fused.ready() and fused.pair(img, img, 1.0, 1.0, 0.0, np.float32(1.0)) is None
     sep = separate(frame("cross", img), frame("parallel", img * np.uint16(3)))
     assert np.array_equal(sep.specular, np.full((4, 4), 200.0, np.float32))
+
+
+def test_frames_as_they_come_off_the_wire_take_the_compiled_pass():
+    """A received Frame's image is a read-only view of the message's buffer: the kernel takes it as it is."""
+    from lightstage.messages.wire import decode, encode
+
+    rng = np.random.default_rng(5)
+    c, p = rng.integers(0, 1001, (20, 30, 3)).astype(np.uint16), rng.integers(0, 1001, (20, 30, 3)).astype(np.uint16)
+    received = []
+    for f in (frame("cross", c), frame("parallel", p)):
+        parts = encode("cam0/frames", f, seq=1, source="cam0", pub_id=1)
+        msg, _ = decode([bytes(x) if not isinstance(x, bytes) else x for x in parts])
+        assert not msg.image.flags.writeable
+        received.append(msg)
+    assert fused.pair(received[0].image, received[1].image, 1000.0, 1000.0, 10.0, np.float32(100.0)) is not None
+    got, want = separate(*received), separate(frame("cross", c), frame("parallel", p), kernel="numpy")
+    for name in ("specular", "diffuse", "saturated"):
+        assert np.array_equal(getattr(got, name), getattr(want, name)), name
