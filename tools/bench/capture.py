@@ -48,7 +48,7 @@ TARGET_MS = 2.0
 
 
 def launch_text(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, readout_s: float,
-                out: Path, maps: bool = True) -> str:
+                out: Path, maps: bool = True, exr_compression: str = "zip") -> str:
     """A capture graph with ``cameras`` simulated cameras on an arc in front of the subject."""
     names = [f"cam{i}" for i in range(cameras)]
     lines = ["nodes:", "  - name: lights", "    type: light_controller", "    required: true", "    params:",
@@ -64,7 +64,8 @@ def launch_text(cameras: int, resolution: int, *, exposure_s: float, settle_s: f
                   f"      gain: {round(CAMERA_SPEC.params['exposure_s'].default / exposure_s, 6)}", "      noise: false"]
     lines += ["  - name: separator", "    type: separator"]
     if maps:
-        lines += ["  - name: roughness", "    type: roughness", "    params:", f"      output_dir: {out}"]
+        lines += ["  - name: roughness", "    type: roughness", "    params:", f"      output_dir: {out}",
+                  f"      exr_compression: {exr_compression}"]
     return "\n".join(lines) + "\n"
 
 
@@ -233,14 +234,15 @@ def _late_frames(client) -> int:
 
 
 def run(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, readout_s: float,
-        sessions: int = 1, maps: bool = True, timeout_s: float = 1800.0) -> dict:
+        sessions: int = 1, maps: bool = True, exr_compression: str = "zip", timeout_s: float = 1800.0) -> dict:
     from lightstage.tools.client import GraphClient, GraphError
 
     with tempfile.TemporaryDirectory(prefix="lsbench-") as tmp:
         tmp = Path(tmp)
         graph = tmp / "graph.yaml"
         graph.write_text(launch_text(cameras, resolution, exposure_s=exposure_s, settle_s=settle_s,
-                                     readout_s=readout_s, out=tmp / "maps", maps=maps))
+                                     readout_s=readout_s, out=tmp / "maps", maps=maps,
+                                     exr_compression=exr_compression))
         (tmp / "run").mkdir()
         env = dict(os.environ, LIGHTSTAGE_RUN_DIR=str(tmp / "run"))
         previous_run_dir = os.environ.get("LIGHTSTAGE_RUN_DIR")
@@ -298,7 +300,7 @@ def run(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, re
             else:
                 os.environ["LIGHTSTAGE_RUN_DIR"] = previous_run_dir
     typical = sorted(results, key=lambda r: r["added_ms_mean"])[len(results) // 2]  # the median session
-    return {"cameras": cameras, "resolution": resolution, "maps": maps, "exposure_s": exposure_s, "settle_s": settle_s,
+    return {"cameras": cameras, "resolution": resolution, "maps": maps, "exr_compression": exr_compression if maps else None, "exposure_s": exposure_s, "settle_s": settle_s,
             "readout_s": readout_s, "warm_up_s": round(warm_s, 1), "sessions": results, **typical, "drops": drops,
             "late_frames": late, "simulation_included": late > 0,
             "meets_target": typical["added_ms_mean"] < TARGET_MS and drops["reliable"] == 0 and drops["latest"] == 0
@@ -315,6 +317,8 @@ def main(argv=None) -> None:
     ap.add_argument("--sessions", type=int, default=1, help="measured sessions per run, after a warm-up one (the median one leads the JSON)")
     ap.add_argument("--no-maps", action="store_true", help="no roughness node: lights, cameras and separator only "
                     "(8 simulated 4 MP cameras with the maps take ~21 GB)")
+    ap.add_argument("--exr-compression", default="zip", help="the roughness node's (roughness.exr_compression): "
+                    "how long the maps take to reach the disk")
     args = ap.parse_args(argv)
     floor = wake_floor_ms()
     print(f"floor: a small message there and back between two idle processes (raw pyzmq): {floor} ms",
@@ -322,7 +326,7 @@ def main(argv=None) -> None:
     runs = []
     for n in (int(x) for x in args.cameras.split(",")):
         r = run(n, args.resolution, exposure_s=args.exposure_s, settle_s=args.settle_s, readout_s=args.readout_s,
-                sessions=args.sessions, maps=not args.no_maps)
+                sessions=args.sessions, maps=not args.no_maps, exr_compression=args.exr_compression)
         r["added_over_floor"] = round(r["added_ms_mean"] / floor, 2)
         runs.append(r)
         print(f"{n} camera(s) at {args.resolution}^2{'' if r['maps'] else ' (no maps)'}: {r['patterns_per_s']} patterns/s, step {r['step_period_ms']} ms "
