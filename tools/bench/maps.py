@@ -31,8 +31,8 @@ from lightstage.messages.patterns import SETS, compile_program
 from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
 from lightstage.nodes.roughness.estimate import Capture, estimate_maps
 from lightstage.nodes.roughness.lut import get_lut
-from lightstage.nodes.roughness.mapfiles import EXR_COMPRESSIONS, compression_constant, fill_unmeasured, read_exr
-from lightstage.nodes.roughness.mapfiles import write_maps
+from lightstage.nodes.roughness.mapfiles import (EXR_COMPRESSIONS, compression_constant, fill_unmeasured, read_exr,
+                                                 write_maps)
 
 
 def orange_maps(size: int) -> dict:
