@@ -217,3 +217,24 @@ def test_roughness_refuses_at_start_an_exr_compression_its_openexr_cannot_write(
     assert ctx.stopped == "bad configuration"
     [log] = [entry for entry in ctx.logs if entry["event"] == "roughness.config"]
     assert log["level"] == "error" and "'zstd' is not in this OpenEXR" in log["text"] and "3.5" in log["text"]
+
+
+def test_separator_without_its_compiled_pass_says_so_and_separates_with_numpy(monkeypatch):
+    from lightstage.nodes.separator import fused
+
+    def broken():
+        raise ImportError("numba is not importable here")
+
+    monkeypatch.setattr(fused, "load", broken)
+    monkeypatch.setattr(fused, "_kernel", None)
+    ctx = MockContext(SEP_SPEC, "separator")
+    node = SeparatorNode(ctx, SEP_SPEC.resolve_params({}))
+    node.on_start()
+    [log] = [entry for entry in ctx.logs if entry["event"] == "separator.kernel"]
+    assert log["level"] == "warning" and "numba is not importable here" in log["text"] and "numpy" in log["text"]
+    node.on_message("session", start(), None)
+    img = np.full((8, 8), 500, np.uint16)
+    node.on_message("frames", frame("x", "cross", img, step=1), None)
+    node.on_message("frames", frame("x", "parallel", img + 100, step=8), None)
+    (sep,) = ctx.of("separated")
+    assert np.array_equal(sep.specular, np.full((8, 8), 100 / 0.01, np.float32)) and not ctx.events("error")

@@ -1,7 +1,7 @@
 """Capture throughput through the live graph: patterns per second, the software's time per step, maps latency.
 
     python -m lightstage.tools.bench.capture [--cameras 1,3,8] [--resolution 2048] [--exposure-s 0.1]
-        [--settle-s 0.01] [--readout-s 0.005] [--sessions 1]
+        [--settle-s 0.01] [--readout-s 0.005] [--sessions 1] [--no-maps] [--exr-compression zip]
 
 For each number of cameras it launches a real graph (separate processes, ZeroMQ): simulated lights with
 ``settle_s``, that many simulated cameras at ``resolution``^2 in ``realtime`` mode (a photograph is delivered
@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from lightstage.nodes.camera.spec import SPEC as CAMERA_SPEC
+from lightstage.nodes.roughness.mapfiles import EXR_COMPRESSIONS
 
 TARGET_MS = 2.0
 
@@ -300,7 +301,8 @@ def run(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, re
             else:
                 os.environ["LIGHTSTAGE_RUN_DIR"] = previous_run_dir
     typical = sorted(results, key=lambda r: r["added_ms_mean"])[len(results) // 2]  # the median session
-    return {"cameras": cameras, "resolution": resolution, "maps": maps, "exr_compression": exr_compression if maps else None, "exposure_s": exposure_s, "settle_s": settle_s,
+    return {"cameras": cameras, "resolution": resolution, "maps": maps,
+            "exr_compression": exr_compression if maps else None, "exposure_s": exposure_s, "settle_s": settle_s,
             "readout_s": readout_s, "warm_up_s": round(warm_s, 1), "sessions": results, **typical, "drops": drops,
             "late_frames": late, "simulation_included": late > 0,
             "meets_target": typical["added_ms_mean"] < TARGET_MS and drops["reliable"] == 0 and drops["latest"] == 0
@@ -317,8 +319,8 @@ def main(argv=None) -> None:
     ap.add_argument("--sessions", type=int, default=1, help="measured sessions per run, after a warm-up one (the median one leads the JSON)")
     ap.add_argument("--no-maps", action="store_true", help="no roughness node: lights, cameras and separator only "
                     "(8 simulated 4 MP cameras with the maps take ~21 GB)")
-    ap.add_argument("--exr-compression", default="zip", help="the roughness node's (roughness.exr_compression): "
-                    "how long the maps take to reach the disk")
+    ap.add_argument("--exr-compression", default="zip", choices=tuple(EXR_COMPRESSIONS),
+                    help="the roughness node's (roughness.exr_compression): how long the maps take to reach the disk")
     args = ap.parse_args(argv)
     floor = wake_floor_ms()
     print(f"floor: a small message there and back between two idle processes (raw pyzmq): {floor} ms",
