@@ -110,6 +110,13 @@ def _check_K(K) -> np.ndarray:
     return K
 
 
+def ray_matrix(K, pose) -> np.ndarray:
+    """A = R K^-1 (3, 3): without lens distortion the unnormalised ray through continuous pixel coordinates
+    (u, v) is A @ (u, v, 1) (see :func:`pixel_rays`, whose arithmetic a compiled caller repeats from this A)."""
+    R = np.asarray(pose, dtype=np.float64).reshape(4, 4)[:3, :3]
+    return R @ np.linalg.inv(_check_K(K))
+
+
 def pixel_rays(K, pose, height: int, width: int, *, rows: slice | None = None, distortion=None,
                dtype=np.float64, subsample: int = 1) -> np.ndarray:
     """Unit ray directions in world coordinates, shape (h, w, 3).
@@ -130,7 +137,7 @@ def pixel_rays(K, pose, height: int, width: int, *, rows: slice | None = None, d
     d = np.empty((len(v), len(u), 3), dtype=dtype)
     coef = distortion_coefficients(distortion)
     if not coef.any():
-        A = R @ np.linalg.inv(K)
+        A = ray_matrix(K, pose)
         for j in range(3):
             d[..., j] = (A[j, 1] * v + A[j, 2])[:, None] + (A[j, 0] * u)[None, :]
     else:

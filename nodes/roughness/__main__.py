@@ -50,7 +50,7 @@ class RoughnessNode(NodeLogic):
 
     def _load_kernel(self) -> None:
         """The estimator's compiled kernel, ready before the first session's maps (on the worker thread, so the
-        session's table and maps queue behind it): where this installation never compiled it, that takes ~25 s."""
+        session's table and maps queue behind it): where this installation never compiled it, that takes ~30 s."""
         t0 = time.monotonic()
 
         def done(compiled, error) -> None:

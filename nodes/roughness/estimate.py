@@ -175,7 +175,7 @@ def estimate_maps(capture: Capture, program: PatternProgram, lut: RoughnessLUT, 
         rows = slice(r0, min(h, r0 + tile_rows))
         if kernel == "fused":
             view = view_vectors(capture.K, capture.pose, h, w, rows=rows, distortion=capture.distortion,
-                                dtype=np.float32) if do_normals else None
+                                dtype=np.float32) if fused.needs_view(prepared) else None
             fused.estimate_rows(prepared, rows, view)
             return
         # Only a tile of rows is gathered at a time: the inputs are never copied whole.

@@ -4,11 +4,15 @@
 the default) or the reference numpy path (``kernel="numpy"``,
 ``estimate._estimate_tile``), tile by tile. Both compute the same quantities
 in the same order; this one reads each input pixel once and writes each
-output pixel once, with one temporary the size of a tile (its view
-vectors; the numpy path makes ~60), and computes the specular stages only
-where there is specular signal: elsewhere every specular map is NaN by the numpy path's own
+output pixel once, and computes the specular stages only where there is
+specular signal: elsewhere every specular map is NaN by the numpy path's own
 arithmetic (E[f] = m_f / m_1 with no m_1), and the kernel writes that
-outcome. Tests compare the two on every map (tests/roughness/test_fused.py).
+outcome. Without lens distortion it makes the view vectors itself
+(``geometry.pixel_rays``' arithmetic, equal to the bit), where there is
+specular signal only; with distortion (undistorting is iterative) they are
+made with numpy, a tile at a time (:func:`needs_view`), the one temporary
+the size of a tile (the numpy path makes ~60). Tests compare the two paths
+on every map (tests/roughness/test_fused.py).
 
 Arithmetic is float64 inside the kernel (float32 in the numpy path), so the
 two agree within float32 rounding: a pixel sitting on a flag's threshold may
@@ -23,6 +27,8 @@ the full (h, w[, 3]) maps, written at ``rows`` only.
 from __future__ import annotations
 
 import numpy as np
+
+from lightstage.messages.geometry import distortion_coefficients, ray_matrix
 
 from .lut import OCTA_GRID, SHAPE_ITERATIONS, RoughnessLUT
 
@@ -98,7 +104,7 @@ def uniform(arrays: list[np.ndarray]):
 def warm() -> None:
     """Compile the kernel now, for the one signature every session uses; numba caches it on disk.
 
-    ``make install`` runs this, so no node compiles it (~25 s) in the middle of a session. Loops over no rows.
+    ``make install`` runs this, so no node compiles it (~30 s) in the middle of a session. Loops over no rows.
     """
     from .fused_kernel import kernel
 
@@ -106,16 +112,18 @@ def warm() -> None:
     z2, z3, img = np.zeros((1, 1), f32), np.zeros((1, 1, 3), f32), uniform([np.zeros((1, 1), f32)])
     tables = (np.zeros((2, 2, 18), f32), np.zeros((2, 2, 6, 4), f32), np.zeros((2, 2, 2), f32),
               np.zeros((2, 2, 4), f32), np.zeros((2, 2, 2, 2), f32), np.zeros(15), np.zeros(6), np.zeros(2))
-    kernel(img, img, 0, 0, 0, z3, np.zeros((1, 1)), np.zeros(9, np.int64), 0, np.zeros((1, 1), np.uint8), z2,
-           np.zeros(10, np.int64), np.zeros(8), np.zeros((5, 2)), tables, (z2,) * len(OUT2), (z3,) * len(OUT3),
-           np.zeros((1, 1, 1), f32), np.zeros((1, 1), np.uint8), np.zeros((1, 1), np.uint8))
+    kernel(img, img, 0, 0, 0, z3, np.zeros((3, 3)), np.zeros((1, 1)), np.zeros(9, np.int64), 0,
+           np.zeros((1, 1), np.uint8), z2, np.zeros(11, np.int64), np.zeros(8), np.zeros((5, 2)), tables,
+           (z2,) * len(OUT2), (z3,) * len(OUT3), np.zeros((1, 1, 1), f32), np.zeros((1, 1), np.uint8),
+           np.zeros((1, 1), np.uint8))
 
 
 def load(progress=None) -> bool:
     """Make the compiled kernel ready in this process; True if it had to be compiled (no cache on disk).
 
-    Loading it from numba's on-disk cache takes ~0.3 s. An installation that never ran :func:`warm` (a wheel
-    installed with pip, a cache directory that was cleared) compiles it here, ~25 s on 2 cores, once: so
+    Loading it from numba's on-disk cache takes ~1.1 s, most of it importing numba. An installation that never
+    ran :func:`warm` (a wheel installed with pip, a cache directory that was cleared) compiles it here, ~30 s on
+    2 cores, once: so
     ``progress(stage, done, total)``, if given, hears of stage ``kernel`` (0 of 1, then 1 of 1) and a wait
     shows as what it is, not as an estimate that does not start.
     """
@@ -153,30 +161,40 @@ def prepare(cap, available: list[str], decode: np.ndarray, names, lut: Roughness
             np.ascontiguousarray(cap.scale_map, np.float32)
         noise_e = float(noise.get("e_per_dn", 0.0))
         noise_floor = 2 * (noise.get("read_noise_dn", 0.0) ** 2 + noise.get("quantization_dn", 0.0) ** 2)
+    # without lens distortion the kernel makes the view vectors itself, for the pixels with specular signal only
+    own_rays = not distortion_coefficients(cap.distortion).any()
+    rays = ray_matrix(cap.K, cap.pose) if own_rays else np.zeros((3, 3))
     modes = np.array([do_normals, do_rough, do_aniso, lut.method == "trace", cap.saturated is not None,
                       noise is not None, noise is not None and cap.scale_map is not None,
-                      cap.linearity == "nonlinear", SHAPE_ITERATIONS, int(HARD_FLAGS)], np.int64)
+                      cap.linearity == "nonlinear", SHAPE_ITERATIONS, int(HARD_FLAGS), own_rays], np.int64)
     params = np.array([min_confidence, lut.resid_limit, TAIL_MARGIN, MODEL_SCALE["m_rel"],
                        MODEL_SCALE["normal_deg"], GRAZING_DEG, noise_e, noise_floor], np.float64)
     soft = np.array([[FLAGS[k], f] for k, f in SOFT_FLAGS.items()], np.float64)
     return (uniform([cap.specular[p] for p in available]), uniform([cap.diffuse[p] for p in available]),
-            cap.shape[1], np.ascontiguousarray(decode, np.float64),
+            cap.shape[1], rays, np.ascontiguousarray(decode, np.float64),
             np.array([names.index(m) if m in names else -1 for m in MOMENTS], np.int64),
             int(np.flatnonzero(decode[0])[0]), sat, noise_k, modes, params, soft, packed_tables(lut),
             tuple(maps.get(n, dummy2) for n in OUT2), tuple(maps.get(n, dummy3) for n in OUT3),
             albedo[..., None] if albedo.ndim == 2 else albedo, maps["flags"], maps["valid"])
 
 
+def needs_view(prepared: tuple) -> bool:
+    """Whether :func:`estimate_rows` needs the rows' view vectors: with lens distortion (undistorting is
+    iterative, numpy's) and normals to estimate."""
+    modes = prepared[9]
+    return bool(modes[0]) and not modes[10]
+
+
 def estimate_rows(prepared: tuple, rows: slice, view: np.ndarray | None) -> None:
     """Every map of ``rows`` (the fused counterpart of ``estimate._estimate_tile``); ``view``: the rows' view
-    vectors (h_rows, w, 3), None without normals."""
+    vectors (h_rows, w, 3) where :func:`needs_view`, else None."""
     from .fused_kernel import kernel  # compiled once, then loaded from numba's cache
 
-    spec, diff, width, decode, idx, i_full, sat, noise_k, modes, params, soft, tables, out2, out3, albedo, flags, \
-        valid = prepared
+    spec, diff, width, rays, decode, idx, i_full, sat, noise_k, modes, params, soft, tables, out2, out3, albedo, \
+        flags, valid = prepared
     view = np.zeros((1, 1, 3), np.float32) if view is None else np.ascontiguousarray(view, np.float32)
-    kernel(spec, diff, rows.start, rows.stop, width, view, decode, idx, i_full, sat, noise_k, modes, params, soft,
-           tables, out2, out3, albedo, flags, valid)
+    kernel(spec, diff, rows.start, rows.stop, width, view, rays, decode, idx, i_full, sat, noise_k, modes, params,
+           soft, tables, out2, out3, albedo, flags, valid)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,18 @@
 Each helper mirrors one numpy function of the reference path for a single
 value (named in its docstring), NaN semantics included: numpy's maximum
 and clip propagate NaN, fmax and nan_to_num do not.
+
+How it is laid out for speed (SIMD across pixels): a row is processed in
+chunks of :data:`CHUNK` pixels; each stage is a loop over the chunk (every
+pixel) or over its pixels with specular signal (gathered first into arrays
+of their own, so the loop is again over consecutive elements), one array
+per quantity, and the few calls that do not vectorise (table reads,
+arc cosine, sine and cosine) have loops of their own, so that LLVM turns the
+arithmetic loops into 4-wide AVX2 code. No floating-point contraction
+(fused multiply-add) is allowed: each value is then the IEEE result of the
+source's operations in order, whatever LLVM vectorises, so rearranging the
+loops cannot change a bit of a map (checked at each rearrangement against
+the previous kernel, every map of every mode, equal to the bit).
 """
 
 import math
@@ -10,9 +22,9 @@ import math
 import numba
 import numpy as np
 
-jit = numba.njit(nogil=True, cache=True, error_model="numpy", fastmath={"contract"})
+jit = numba.njit(nogil=True, cache=True, error_model="numpy")
 #: the helpers are inlined where numba compiles the kernel (LLVM would keep some as calls)
-helper = numba.njit(nogil=True, cache=True, error_model="numpy", fastmath={"contract"}, inline="always")
+helper = numba.njit(nogil=True, cache=True, error_model="numpy", inline="always")
 nan = math.nan
 #: Array indices computed in the kernel are unsigned: a signed index gets Python's negative-index wraparound
 #: (a compare and a select per access), which numba cannot prove away for a computed offset.
@@ -62,6 +74,21 @@ def locate(g0, inv, n, x, clamp):
 
 
 @helper
+def locate_f(g0, inv, n, x, clamp):
+    """:func:`locate` with the cell as a float (np.floor rather than a conversion to an integer, which AVX2
+    cannot do four at a time), so that a loop of it vectorises; the same cell and weight."""
+    top = n - 1
+    f = (x - g0) * inv
+    inside = clamp or ((f >= -1e-6) and (f <= top + 1e-6))
+    if not (f >= 0.0):
+        f = 0.0
+    if f > top:
+        f = float(top)
+    i = min(np.floor(f), top - 1.0)
+    return i, ((f - i) if inside else nan)
+
+
+@helper
 def interp_into(flat, nb, K, ia, wa, ib, wb, k0, count, out, row):
     """Channels k0 .. k0 + count of a table flattened as [(a * nb + b) * K + k], bilinear in float32 (as
     lut._interp2 computes it): out[row, :count]. Contiguous channels, so the loop vectorises; ``row``
@@ -78,29 +105,6 @@ def interp_into(flat, nb, K, ia, wa, ib, wb, k0, count, out, row):
         lo = flat[b00 + j] + (flat[b01 + j] - flat[b00 + j]) * wb32
         hi = flat[b10 + j] + (flat[b11 + j] - flat[b10 + j]) * wb32
         out[r, j] = lo + (hi - lo) * wa32
-
-
-@helper
-def fresnel_member(s_full, integrals, row, f0, F, h):
-    """estimate._fresnel_member for one pixel, its lobe integrals ``integrals[row]`` (``h``: scratch of F).
-
-    All F residuals first, then the first member at or below zero found by selects,
-    not an early exit: where it lies changes from pixel to pixel, a branch would
-    mispredict.
-    """
-    for j in range(F):
-        hj = s_full / integrals[row, j] - f0[j]
-        h[j] = hj if math.isfinite(hj) else math.inf  # outside a member's table: treat as below it
-    k = F
-    for j in range(F - 1, -1, -1):
-        k = j if h[j] <= 0 else k
-    lo = min(max(k - 1, 0), F - 2)
-    h0, h1 = h[lo], h[lo + 1]
-    t = h0 / (h0 - h1)
-    t = 0.0 if t != t else (0.0 if t < 0 else (1.0 if t > 1 else t))
-    c = float(np.float32(lo + t))  # float32, as the numpy path's member index
-    c = 0.0 if k == 0 else c
-    return F - 1.0 if k == F else c
 
 
 @helper
@@ -127,14 +131,31 @@ def tangent_covariance(rx, ry, rz, mxx, myy, mzz, mxy, mxz, myz):
     return mean - rad, mean + rad, -sp * ax + cp * bx, -sp * ay + cp * by, -sp * az + cp * bz
 
 
+@helper
+def channel_mean_row(a, y, width, channels, out):
+    """out[x] = the mean of a[y, x, :] in float64, summed from 0.0 in channel order; one and three channels
+    have their own loops so that they vectorise over x (a loop over an unknown channel count does not)."""
+    if channels == 1:
+        for x in range(width):
+            out[x] = 0.0 + a[y, x, 0]
+    elif channels == 3:
+        for x in range(width):
+            out[x] = (((0.0 + a[y, x, 0]) + a[y, x, 1]) + a[y, x, 2]) / 3
+    else:
+        for x in range(width):
+            acc = 0.0
+            for c in range(channels):
+                acc += a[y, x, c]
+            out[x] = acc / channels
+
+
 #: Pixels per stage: a row is processed in chunks, each stage over the chunk's pixels before the next stage, so
-#: the specular stages can run over the pixels with specular signal only (``sel``) and a chunk's state stays in
-#: the first-level cache.
+#: that the stages' loops vectorise and a chunk's state stays in cache (128 and 512 measured slower).
 CHUNK = 256
 
 
 @jit
-def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, modes, params, soft, tables,
+def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, noise_k, modes, params, soft, tables,
            out2, out3, albedo_out, flags_out, valid_out):
     cells, members, shape_tab, diffuse_tab, aniso_tab, grids, f0, resolved_sigma = tables
     K = cells.shape[2]
@@ -145,7 +166,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
     KM = members.shape[2] * members.shape[3]
     do_normals, do_rough, do_aniso, trace = modes[0] != 0, modes[1] != 0, modes[2] != 0, modes[3] != 0
     has_sat, has_noise, noise_map, nonlinear = modes[4] != 0, modes[5] != 0, modes[6] != 0, modes[7] != 0
-    shape_iterations, hard = modes[8], modes[9]
+    shape_iterations, hard, own_rays = modes[8], modes[9], modes[10] != 0
     min_conf, resid_limit, tail_margin, scale_m, scale_n, grazing_deg, noise_e, noise_floor = \
         params[0], params[1], params[2], params[3], params[4], params[5], params[6], params[7]
     tg0, tinv, tn, sg0, sinv, sn = grids[0], grids[1], int(grids[2]), grids[3], grids[4], int(grids[5])
@@ -172,36 +193,42 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
     for j in range(n_pat):
         for i in range(len(d_moments)):
             d_used[j] |= decode[d_moments[i], j] != 0.0
-    # a chunk's state, one value per pixel (see CHUNK)
+    # A chunk's state, one array per quantity so that the stages' loops vectorise: indexed by the pixel's place
+    # in the chunk (l) for what every pixel gets, by its place among the chunk's pixels with specular signal
+    # (q, the pixel sel[q]) for the specular stages, which run over those pixels only.
     P = CHUNK
     flg = np.empty(P, np.int64)
-    conf, nrel, irr = np.empty(P), np.empty(P), np.empty(P)
-    vv, rr, nn = np.empty((P, 3)), np.empty((P, 3)), np.empty((P, 3))
-    eq = np.empty((P, 5))  # E[q0], E[q1], E[q2], E[q-1], E[q-2]
-    nmu, cvr, am, th = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
-    sg2, res, sg, gg, gno = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
-    cov = np.empty((P, 5))  # sigma1^2, sigma2^2, e1 (trace method and anisotropic maps)
-    ia_, ib_ = np.empty(P, np.int64), np.empty(P, np.int64)
-    wa_, wb_ = np.empty(P), np.empty(P)
-    lk = np.empty((P, K), np.float32)
-    itg = np.empty((P, F))
-    tail_, tailu_, shw, shu, mem = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
-    off_ = np.zeros(P, np.bool_)
+    conf, nrel, irr, sfull = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    nxd, nyd, nzd, th = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     sel = np.empty(P, np.uint64)  # unsigned: see u64
-    hF = np.empty(F)
-    sh8 = np.empty((1, 8), np.float32)
-    small = np.empty((1, 4), np.float32)  # a lookup's few values (diffuse bias and irradiance, lobe shape)
+    dpx, dpy, dpz, doa, dob = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    dbias = np.empty((P, 4), np.float32)  # the diffuse normal's bias (3) and irradiance, per pixel
+    # per specular pixel
+    sq, mxq, myq, mzq, nrq = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    vx_, vy_, vz_, rx_, ry_, rz_ = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    nxq, nyq, nzq, thq = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    eq = np.empty((5, P))  # E[q0], E[q1], E[q2], E[q-1], E[q-2]
+    nmu, cvr, am, rinv = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    sg2, res, sg, gg, gno = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    lobe = np.empty((13, P))  # the shaped sigma's terms: q (3), a (3), b (3), |q|^2, k0, alpha_g, beta_g
+    sdd, scc = np.empty(P), np.empty(P)
+    cov = np.empty((P, 5))  # sigma1^2, sigma2^2, e1 (trace method and anisotropic maps)
+    tcell, tw, scell, sw = np.empty(P), np.empty(P), np.empty(P), np.empty(P)  # table cells and weights
+    lk = np.empty((P, K), np.float32)
+    shp = np.empty((P, 2), np.float32)
+    sh8 = np.empty((P, 8), np.float32)
+    itg, hF = np.empty((F, P)), np.empty((F, P))
+    kF = np.empty(P, np.int64)
+    tail_, tailu_, shw, shu, mem = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    ct_, st_, cof, cfq = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    flq = np.empty(P, np.int64)
+    off_ = np.zeros(P, np.bool_)
     for y in range(r0, r1):
         # the row's moments, pattern by pattern: one tuple lookup per row and contiguous loops over x
         rowS[:] = 0.0
         rowD[:] = 0.0
         for j in range(n_pat):
-            a = spec[j]
-            for x in range(width):
-                acc = 0.0
-                for c in range(cs):
-                    acc += a[y, x, c]
-                mono[x] = acc / cs
+            channel_mean_row(spec[j], y, width, cs, mono)
             for i in range(n_mom):
                 k = decode[i, j]
                 if k != 0.0:
@@ -209,11 +236,7 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                         rowS[i, x] += mono[x] * k
             b = diff[j]
             if d_used[j]:  # (the second-order diffuse photographs are not read: nothing uses their moments)
-                for x in range(width):
-                    acc = 0.0
-                    for c in range(cd):
-                        acc += b[y, x, c]
-                    mono[x] = acc / cd
+                channel_mean_row(b, y, width, cd, mono)
                 for i in range(len(d_moments)):
                     k = decode[d_moments[i], j]
                     if k != 0.0:
@@ -225,17 +248,19 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                     for c in range(ca):
                         rowF[x, c] = b[y, x, c] * k
         vy0 = y - r0
+        if own_rays:
+            # geometry.pixel_rays without distortion, operation for operation: float64 to the ray, then float32
+            vc = float(y) + 0.5
+            rt0, rt1, rt2 = rays[0, 1] * vc + rays[0, 2], rays[1, 1] * vc + rays[1, 2], rays[2, 1] * vc + rays[2, 2]
         for x0 in range(0, width, P):
             n = min(P, width - x0)
-            # Pixels with specular signal: the others have no reflection vector (E[w] = m_w / m_1 is NaN), so
-            # every specular map is NaN there and is written so at the end without computing it.
-            n_spec = 0
             # --- signal, saturation, noise
             for l in range(n):
-                x = x0 + l
+                x = u64(x0 + l)
                 s_full = rowS[i1, x]
                 d1 = rowD[0, x]
                 a_spec[y, x] = s_full
+                sfull[l] = s_full
                 flags = 0
                 no_signal = not (s_full > 0) and not (d1 > 0)
                 if no_signal:
@@ -260,63 +285,96 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                 nrel[l] = noise_rel
                 conf[l] = 1.0
                 irr[l] = 1.0
-                if s_full > 0:
-                    sel[n_spec] = l
-                    n_spec += 1
+            # Pixels with specular signal: the others have no reflection vector (E[w] = m_w / m_1 is NaN), so
+            # every specular map is NaN there and is written so without computing it; the stages that call
+            # functions (table reads, trigonometry) run over these pixels only.
+            n_spec = 0
+            for l in range(n):
+                sel[n_spec] = l
+                n_spec += 1 if sfull[l] > 0 else 0
             if do_normals:
-                # --- reflection vector and view angle
-                for l in sel[:n_spec]:
-                    x = u64(x0) + l
-                    vx, vy, vz = view[vy0, x, 0], view[vy0, x, 1], view[vy0, x, 2]
-                    s_full = rowS[i1, x]
+                # --- reflection vector and view angle (the specular pixels' moments gathered first)
+                for q in range(n_spec):
+                    x = u64(x0) + sel[q]
+                    sq[q], mxq[q], myq[q], mzq[q] = rowS[i1, x], rowS[ix, x], rowS[iy, x], rowS[iz, x]
+                if own_rays:
+                    # the view vector (geometry.view_vectors) where it is needed only
+                    for q in range(n_spec):
+                        uc = float(u64(x0) + sel[q]) + 0.5
+                        d0 = np.float32(rt0 + rays[0, 0] * uc)
+                        d1 = np.float32(rt1 + rays[1, 0] * uc)
+                        d2 = np.float32(rt2 + rays[2, 0] * uc)
+                        inv32 = np.float32(1.0) / np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+                        vx_[q], vy_[q], vz_[q] = -(d0 * inv32), -(d1 * inv32), -(d2 * inv32)
+                else:
+                    for q in range(n_spec):
+                        x = u64(x0) + sel[q]
+                        vx_[q], vy_[q], vz_[q] = view[vy0, x, 0], view[vy0, x, 1], view[vy0, x, 2]
+                for q in range(n_spec):
+                    s_full = sq[q]
                     inv1 = 1.0 / s_full if s_full > 0 else nan
-                    mux, muy, muz = rowS[ix, x] * inv1, rowS[iy, x] * inv1, rowS[iz, x] * inv1
+                    mux, muy, muz = mxq[q] * inv1, myq[q] * inv1, mzq[q] * inv1
                     nm = math.sqrt(mux * mux + muy * muy + muz * muz)
                     inv = 1.0 / nm
                     rx, ry, rz = mux * inv, muy * inv, muz * inv
-                    cos_vr = clip(vx * rx + vy * ry + vz * rz, -1.0, 1.0)
+                    rx_[q], ry_[q], rz_[q] = rx, ry, rz
+                    nmu[q], cvr[q] = nm, clip(vx_[q] * rx + vy_[q] * ry + vz_[q] * rz, -1.0, 1.0)
+                    rinv[q] = inv1
+                for q in range(n_spec):
+                    cos_vr = cvr[q]
                     a_meas = math.acos(cos_vr) if cos_vr == cos_vr else nan
-                    vv[l, 0], vv[l, 1], vv[l, 2] = vx, vy, vz
-                    rr[l, 0], rr[l, 1], rr[l, 2] = rx, ry, rz
-                    nmu[l], cvr[l], am[l], th[l] = nm, cos_vr, a_meas, a_meas * 0.5
-                    if do_rough:
-                        eq[l, 0], eq[l, 1], eq[l, 2] = rowS[iq0, x] * inv1, rowS[iq1, x] * inv1, rowS[iq2, x] * inv1
-                        if iqm1 >= 0 and iqm2 >= 0:
-                            eq[l, 3], eq[l, 4] = rowS[iqm1, x] * inv1, rowS[iqm2, x] * inv1
+                    am[q], thq[q] = a_meas, a_meas * 0.5
+                if do_rough:
+                    n_eq = 5 if iqm1 >= 0 and iqm2 >= 0 else 3
+                    for q in range(n_spec):
+                        x = u64(x0) + sel[q]
+                        eq[0, q], eq[1, q], eq[2, q] = rowS[iq0, x], rowS[iq1, x], rowS[iq2, x]
+                        if n_eq == 5:
+                            eq[3, q], eq[4, q] = rowS[iqm1, x], rowS[iqm2, x]
+                    for k in range(n_eq):
+                        for q in range(n_spec):
+                            eq[k, q] = eq[k, q] * rinv[q]
                 # --- the diffuse normal: the layout's bias removed (lut.diffuse_correct)
                 for l in range(n):
-                    x = x0 + l
+                    x = u64(x0 + l)
                     px, py, pz = rowD[1, x], rowD[2, x], rowD[3, x]
                     inv = 1.0 / math.sqrt(px * px + py * py + pz * pz)
                     px, py, pz = px * inv, py * inv, pz * inv
                     so = 1.0 / (abs(px) + abs(py) + abs(pz))
                     oa, ob = px * so, py * so
-                    if pz < 0:
-                        oa, ob = math.copysign(1 - abs(ob), oa), math.copysign(1 - abs(oa), ob)
-                    ia, wa = locate(og0, oinv, on, oa, True)
-                    ib, wb = locate(og0, oinv, on, ob, True)
-                    interp_into(diffuse_flat, on, 4, ia, wa, ib, wb, 0, 4, small, 0)
-                    nx, ny, nz = px + small[0, 0], py + small[0, 1], pz + small[0, 2]
-                    irr[l] = small[0, 3]
+                    fold = pz < 0
+                    oa, ob = (math.copysign(1 - abs(ob), oa) if fold else oa), \
+                        (math.copysign(1 - abs(oa), ob) if fold else ob)
+                    dpx[l], dpy[l], dpz[l], doa[l], dob[l] = px, py, pz, oa, ob
+                for l in range(n):
+                    ia, wa = locate_f(og0, oinv, on, doa[l], True)
+                    ib, wb = locate_f(og0, oinv, on, dob[l], True)
+                    interp_into(diffuse_flat, on, 4, int(ia), wa, int(ib), wb, 0, 4, dbias, l)
+                for l in range(n):
+                    x = u64(x0 + l)
+                    nx, ny, nz = dpx[l] + dbias[l, 0], dpy[l] + dbias[l, 1], dpz[l] + dbias[l, 2]
+                    irr[l] = dbias[l, 3]
                     inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
                     a_ndiff[y, x, 0], a_ndiff[y, x, 1], a_ndiff[y, x, 2] = nx * inv, ny * inv, nz * inv
             if do_rough:
+                ns = n_spec
                 # --- sigma^2 as the tables define it (lut.estimate_sigma2), the tail statistic g
-                for l in sel[:n_spec]:
-                    rx, ry, rz = rr[l, 0], rr[l, 1], rr[l, 2]
-                    if trace or do_aniso:
-                        q0, q2 = eq[l, 0], eq[l, 2]
+                if trace or do_aniso:
+                    for q in range(ns):
+                        q0, q2 = eq[0, q], eq[2, q]
                         mzz = (2 * q0 + 1) / 3
                         mxx, myy = (1 - mzz + 2 * q2) / 2, (1 - mzz - 2 * q2) / 2
-                        s1, s2, e1x, e1y, e1z = tangent_covariance(rx, ry, rz, mxx, myy, mzz, eq[l, 4], eq[l, 1],
-                                                                   eq[l, 3])
-                        cov[l, 0], cov[l, 1], cov[l, 2], cov[l, 3], cov[l, 4] = s1, s2, e1x, e1y, e1z
-                    if trace:
-                        sigma2 = (cov[l, 0] + cov[l, 1]) / 2
-                        resid = nan
-                    else:
-                        # moments.ShapedSigma: p in the plane of v and r, perpendicular to r; s = r x p
-                        vx, vy, vz = vv[l, 0], vv[l, 1], vv[l, 2]
+                        s1, s2, e1x, e1y, e1z = tangent_covariance(rx_[q], ry_[q], rz_[q], mxx, myy, mzz, eq[4, q],
+                                                                   eq[1, q], eq[3, q])
+                        cov[q, 0], cov[q, 1], cov[q, 2], cov[q, 3], cov[q, 4] = s1, s2, e1x, e1y, e1z
+                if trace:
+                    for q in range(ns):
+                        sg2[q], res[q] = (cov[q, 0] + cov[q, 1]) / 2, nan
+                else:
+                    # moments.ShapedSigma: p in the plane of v and r, perpendicular to r; s = r x p
+                    for q in range(ns):
+                        rx, ry, rz = rx_[q], ry_[q], rz_[q]
+                        vx, vy, vz = vx_[q], vy_[q], vz_[q]
                         dvr = vx * rx + vy * ry + vz * rz
                         ppx, ppy, ppz = vx - dvr * rx, vy - dvr * ry, vz - dvr * rz
                         inv = 1.0 / math.sqrt(ppx * ppx + ppy * ppy + ppz * ppz)
@@ -331,102 +389,135 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                         b2 = 2 * ((ppx * rx - ppy * ry) * 0.5)
                         qq = q0 * q0 + q1 * q1 + q2 * q2
                         iqq = 1.0 / qq
-                        e0, e1, e2 = eq[l, 0], eq[l, 1], eq[l, 2]
+                        e0, e1, e2 = eq[0, q], eq[1, q], eq[2, q]
                         k0 = (e0 * q0 + e1 * q1 + e2 * q2) * iqq
-                        alpha_g = (a0 * q0 + a1 * q1 + a2 * q2) * iqq
-                        beta_g = (b0 * q0 + b1 * q1 + b2 * q2) * iqq
-                        dd = 0.0
-                        cc = 0.0
-                        sigma2 = (1.0 - k0) / 3.0
-                        for _ in range(shape_iterations):
-                            ia, wa = locate(tg0, tinv, tn, th[l], True)
-                            ib, wb = locate(sg0, sinv, sn, math.sqrt(maximum(sigma2, 0.0)), False)
-                            interp_into(shape_flat, sn, 2, ia, wa, ib, wb, 0, 2, small, 0)
-                            dd, cc = nan_to_num(small[0, 0], big), nan_to_num(small[0, 1], big)
-                            sigma2 = (1.0 - (k0 - dd * alpha_g - cc * beta_g)) / 3.0
-                        f0_, f1_, f2_ = e0 - dd * a0 - cc * b0, e1 - dd * a1 - cc * b1, e2 - dd * a2 - cc * b2
+                        lobe[0, q], lobe[1, q], lobe[2, q], lobe[9, q] = q0, q1, q2, qq
+                        lobe[3, q], lobe[4, q], lobe[5, q], lobe[6, q], lobe[7, q], lobe[8, q] = a0, a1, a2, b0, b1, b2
+                        lobe[10, q] = k0
+                        lobe[11, q] = (a0 * q0 + a1 * q1 + a2 * q2) * iqq
+                        lobe[12, q] = (b0 * q0 + b1 * q1 + b2 * q2) * iqq
+                        sdd[q], scc[q] = 0.0, 0.0
+                        sg2[q] = (1.0 - k0) / 3.0
+                        tcell[q], tw[q] = locate_f(tg0, tinv, tn, thq[q], True)
+                    for _ in range(shape_iterations):
+                        for q in range(ns):
+                            scell[q], sw[q] = locate_f(sg0, sinv, sn, math.sqrt(maximum(sg2[q], 0.0)), False)
+                        for q in range(ns):
+                            interp_into(shape_flat, sn, 2, int(tcell[q]), tw[q], int(scell[q]), sw[q], 0, 2, shp, q)
+                        for q in range(ns):
+                            dd, cc = nan_to_num(shp[q, 0], big), nan_to_num(shp[q, 1], big)
+                            sdd[q], scc[q] = dd, cc
+                            sg2[q] = (1.0 - (lobe[10, q] - dd * lobe[11, q] - cc * lobe[12, q])) / 3.0
+                    for q in range(ns):
+                        dd, cc = sdd[q], scc[q]
+                        q0, q1, q2, qq = lobe[0, q], lobe[1, q], lobe[2, q], lobe[9, q]
+                        f0_ = eq[0, q] - dd * lobe[3, q] - cc * lobe[6, q]
+                        f1_ = eq[1, q] - dd * lobe[4, q] - cc * lobe[7, q]
+                        f2_ = eq[2, q] - dd * lobe[5, q] - cc * lobe[8, q]
                         kk = (f0_ * q0 + f1_ * q1 + f2_ * q2) / qq
                         g0_, g1_, g2_ = f0_ - kk * q0, f1_ - kk * q1, f2_ - kk * q2
-                        resid = math.sqrt((g0_ * g0_ + g1_ * g1_ + g2_ * g2_) / qq)
-                    sg2[l], res[l] = sigma2, resid
-                    sg[l] = math.sqrt(maximum(sigma2, 0.0))
-                    gg[l] = (1.0 - nmu[l]) / maximum(sigma2, 1e-12)
-                    gno[l] = 1.5 * nrel[l] / maximum(sigma2, 1e-12)
-                for _ in range(2):
-                    # look up, correct the mirror angle by the off-specular shift, look up again
-                    for l in sel[:n_spec]:
-                        ia, wa = locate(tg0, tinv, tn, th[l], True)
-                        ib, wb = locate(sg0, sinv, sn, sg[l], False)
-                        ia_[l], wa_[l], ib_[l], wb_[l] = ia, wa, ib, wb
-                        interp_into(cells_flat, sn, K, ia, wa, ib, wb, 0, K, lk, l)
-                    for l in sel[:n_spec]:
-                        tb, tgx, tsc = lk[l, 2 * F], lk[l, 2 * F + 1], lk[l, 2 * F + 2]
+                        res[q] = math.sqrt((g0_ * g0_ + g1_ * g1_ + g2_ * g2_) / qq)
+                for q in range(ns):
+                    sigma2 = sg2[q]
+                    nrq[q] = nrel[sel[q]]
+                    sg[q] = math.sqrt(maximum(sigma2, 0.0))
+                    gg[q] = (1.0 - nmu[q]) / maximum(sigma2, 1e-12)
+                    gno[q] = 1.5 * nrq[q] / maximum(sigma2, 1e-12)
+                    scell[q], sw[q] = locate_f(sg0, sinv, sn, sg[q], False)
+                for lookup in range(2):
+                    # look up, correct the mirror angle by the off-specular shift, look up again (the first time
+                    # without m, alpha and their spread: only the second look-up's are written)
+                    count = K if lookup else 2 * F + 3
+                    for q in range(ns):
+                        tcell[q], tw[q] = locate_f(tg0, tinv, tn, thq[q], True)
+                    for q in range(ns):
+                        interp_into(cells_flat, sn, K, int(tcell[q]), tw[q], int(scell[q]), sw[q], 0, count, lk, q)
+                    for q in range(ns):
+                        tb, tgx, tsc = lk[q, 2 * F], lk[q, 2 * F + 1], lk[q, 2 * F + 2]
                         gap = tgx - tb
-                        tail = (gg[l] - tb) / gap if gap > 0.01 else nan
+                        tail = (gg[q] - tb) / gap if gap > 0.01 else nan
                         scatter = nan_to_num(tsc, big)
                         if has_noise:
-                            scatter = math.sqrt(scatter * scatter + gno[l] * gno[l])
+                            scatter = math.sqrt(scatter * scatter + gno[q] * gno[q])
                         spread = scatter / maximum(gap, 0.01)
                         margin = tail_margin + 3 * spread
-                        off_[l] = (tail < -margin) or (tail > 1 + margin)
+                        off_[q] = (tail < -margin) or (tail > 1 + margin)
                         w = clip((nan_to_num(tail, big) - 0.25) * 2.0, 0.0, 1.0)
-                        shw[l] = w
-                        tail_[l] = tail
-                        tailu_[l] = spread if math.isfinite(tail) else nan
-                        for j in range(F):
-                            itg[l, j] = (1 - w) * lk[l, j] + w * lk[l, F + j]
-                        mem[l] = fresnel_member(rowS[i1, u64(x0) + l], itg, l, f0, F, hF)
-                    for l in sel[:n_spec]:
-                        member = mem[l]
+                        shw[q] = w
+                        tail_[q] = tail
+                        tailu_[q] = spread if math.isfinite(tail) else nan
+                    # estimate._fresnel_member: all F residuals, then the first member at or below zero found by
+                    # selects (not an early exit: where it lies changes from pixel to pixel)
+                    for j in range(F):
+                        f0j = f0[j]
+                        for q in range(ns):
+                            itg[j, q] = (1 - shw[q]) * lk[q, j] + shw[q] * lk[q, F + j]
+                            hj = sq[q] / itg[j, q] - f0j
+                            hF[j, q] = hj if math.isfinite(hj) else math.inf  # outside a member's table: below it
+                    kF[:ns] = F
+                    for j in range(F - 1, -1, -1):
+                        for q in range(ns):
+                            kF[q] = j if hF[j, q] <= 0 else kF[q]
+                    for q in range(ns):
+                        k = kF[q]
+                        lo = min(max(k - 1, 0), F - 2)
+                        h0, h1 = hF[lo, q], hF[lo + 1, q]
+                        t = h0 / (h0 - h1)
+                        t = 0.0 if t != t else (0.0 if t < 0 else (1.0 if t > 1 else t))
+                        c = float(np.float32(lo + t))  # float32, as the numpy path's member index
+                        c = 0.0 if k == 0 else c
+                        mem[q] = F - 1.0 if k == F else c  # in [0, F - 1]
+                    for q in range(ns):
+                        lo = min(max(int(mem[q]), 0), F - 2)
+                        interp_into(members_flat, sn, KM, int(tcell[q]), tw[q], int(scell[q]), sw[q], lo * 4, 8,
+                                    sh8, q)
+                    for q in range(ns):
+                        member = mem[q]
                         lo = min(max(int(member), 0), F - 2)
-                        interp_into(members_flat, sn, KM, ia_[l], wa_[l], ib_[l], wb_[l], lo * 4, 8, sh8, 0)
                         wm32 = np.float32(member - lo)
-                        w = shw[l]
-                        sh0 = sh8[0, 0] + (sh8[0, 4] - sh8[0, 0]) * wm32
-                        sh1 = sh8[0, 1] + (sh8[0, 5] - sh8[0, 1]) * wm32
-                        sh2 = sh8[0, 2] + (sh8[0, 6] - sh8[0, 2]) * wm32
-                        sh3 = sh8[0, 3] + (sh8[0, 7] - sh8[0, 3]) * wm32
+                        w = shw[q]
+                        sh0 = sh8[q, 0] + (sh8[q, 4] - sh8[q, 0]) * wm32
+                        sh1 = sh8[q, 1] + (sh8[q, 5] - sh8[q, 1]) * wm32
+                        sh2 = sh8[q, 2] + (sh8[q, 6] - sh8[q, 2]) * wm32
+                        sh3 = sh8[q, 3] + (sh8[q, 7] - sh8[q, 3]) * wm32
                         shift = (1 - w) * sh0 + w * sh2
                         shift_u = (1 - w) * sh1 + w * sh3
-                        shu[l] = shift_u
+                        shu[q] = shift_u
                         cs_ = nan_to_num(shift, big)
                         us_ = nan_to_num(shift_u, big)
                         sgn = 1.0 if cs_ > 0 else (-1.0 if cs_ < 0 else 0.0)
                         applied = sgn * min(abs(cs_), 2 * max(abs(cs_) - us_, 0.0))
-                        if off_[l]:
-                            applied = 0.0
-                        th[l] = clip((am[l] - applied) * 0.5, 0.0, math.pi / 2)
+                        applied = 0.0 if off_[q] else applied
+                        thq[q] = clip((am[q] - applied) * 0.5, 0.0, math.pi / 2)
                 # --- the normal, the maps read at the final view angle, flags and confidence
-                for l in sel[:n_spec]:
-                    x = u64(x0) + l
-                    vx, vy, vz = vv[l, 0], vv[l, 1], vv[l, 2]
-                    rx, ry, rz = rr[l, 0], rr[l, 1], rr[l, 2]
-                    cos_vr, theta, sigma, sigma2 = cvr[l], th[l], sg[l], sg2[l]
-                    noise_rel = nrel[l]
+                for q in range(ns):
+                    ct_[q], st_[q] = math.cos(thq[q]), math.sin(thq[q])
+                for q in range(ns):
+                    tcell[q], tw[q] = locate_f(tg0, tinv, tn, thq[q], True)
+                    flq[q], cfq[q] = flg[sel[q]], conf[sel[q]]
+                for q in range(ns):
+                    vx, vy, vz = vx_[q], vy_[q], vz_[q]
+                    rx, ry, rz = rx_[q], ry_[q], rz_[q]
+                    cos_vr, sigma, sigma2 = cvr[q], sg[q], sg2[q]
+                    noise_rel = nrq[q]
                     # n: v turned by theta_v towards r, in their plane (e2 undefined when r = v: n = v)
                     ex, ey, ez = rx - cos_vr * vx, ry - cos_vr * vy, rz - cos_vr * vz
                     inv = 1.0 / math.sqrt(ex * ex + ey * ey + ez * ez)
                     ex, ey, ez = nan_to_num(ex * inv, big), nan_to_num(ey * inv, big), nan_to_num(ez * inv, big)
-                    ct, st = math.cos(theta), math.sin(theta)
-                    nn[l, 0], nn[l, 1], nn[l, 2] = ct * vx + st * ex, ct * vy + st * ey, ct * vz + st * ez
-                    m, m_spread = lk[l, 2 * F + 3], lk[l, 2 * F + 5]
-                    a_sigma[y, x] = sigma
-                    a_m[y, x] = m
-                    a_alpha[y, x] = lk[l, 2 * F + 4]
-                    a_mu[y, x] = m_spread
-                    a_tail[y, x] = tail_[l]
-                    a_tailu[y, x] = tailu_[l]
-                    member = mem[l]
+                    ct, st = ct_[q], st_[q]
+                    nxq[q], nyq[q], nzq[q] = ct * vx + st * ex, ct * vy + st * ey, ct * vz + st * ez
+                    m, m_spread = lk[q, 2 * F + 3], lk[q, 2 * F + 5]
+                    member = mem[q]
                     lo = min(max(int(member), 0), F - 2)
-                    at = itg[l, lo] + (itg[l, lo + 1] - itg[l, lo]) * (member - lo)
-                    a_coeff[y, x] = rowS[i1, x] / at
-                    flags = flg[l]
-                    if off_[l]:
+                    at = itg[lo, q] + (itg[lo + 1, q] - itg[lo, q]) * (member - lo)
+                    cof[q] = sq[q] / at
+                    flags = flq[q]
+                    if off_[q]:
                         flags |= 16
                     m_rel = nan_to_num(m_spread / m, big)
-                    n_deg = nan_to_num(shu[l], big) * deg * 0.5
-                    c_ = conf[l] / (1.0 + (m_rel / scale_m) ** 2 + (n_deg / scale_n) ** 2)
-                    it, wt = locate(tg0, tinv, tn, theta, True)
+                    n_deg = nan_to_num(shu[q], big) * deg * 0.5
+                    c_ = cfq[q] / (1.0 + (m_rel / scale_m) ** 2 + (n_deg / scale_n) ** 2)
+                    it, wt = int(tcell[q]), tw[q]
                     resolved = resolved_sigma[it] * (1 - wt) + resolved_sigma[it + 1] * wt
                     below = sigma < resolved
                     if below:
@@ -434,21 +525,34 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                     limit = resid_limit * maximum(sigma2, 1e-12)
                     if has_noise:
                         limit = limit + 4.5 * noise_rel
-                    if sigma2 < 0 or nmu[l] > 1.0 or res[l] > limit:
+                    if sigma2 < 0 or nmu[q] > 1.0 or res[q] > limit:
                         flags |= 16
                     if not math.isfinite(m) and not below:
                         flags |= 64
                     if has_noise:
                         predicted = 1.5 * noise_rel / maximum(6 * sigma2, 1e-6)
                         c_ *= 1.0 / (1.0 + (predicted / 0.1) ** 2)
-                    conf[l] = c_
-                    flg[l] = flags
+                    cfq[q] = c_
+                    flq[q] = flags
+                # no specular signal: what the numpy path computes from a NaN reflection vector
+                for l in range(n):
+                    x = u64(x0 + l)
+                    a_sigma[y, x] = a_m[y, x] = a_alpha[y, x] = a_mu[y, x] = a_tail[y, x] = nan
+                    a_tailu[y, x] = a_coeff[y, x] = nan
+                    flg[l] = flg[l] | 64  # out_of_table: no m, and not below the resolution
+                for q in range(ns):
+                    l = sel[q]
+                    x = u64(x0) + l
+                    a_sigma[y, x], a_m[y, x], a_alpha[y, x] = sg[q], lk[q, 2 * F + 3], lk[q, 2 * F + 4]
+                    a_mu[y, x], a_tail[y, x], a_tailu[y, x] = lk[q, 2 * F + 5], tail_[q], tailu_[q]
+                    a_coeff[y, x] = cof[q]
+                    flg[l], conf[l] = flq[q], cfq[q]
                 if do_aniso:
-                    for l in sel[:n_spec]:
-                        x = u64(x0) + l
-                        theta = th[l]
-                        nx, ny, nz = nn[l, 0], nn[l, 1], nn[l, 2]
-                        s1, s2, e1x, e1y, e1z = cov[l, 0], cov[l, 1], cov[l, 2], cov[l, 3], cov[l, 4]
+                    for q in range(ns):
+                        x = u64(x0) + sel[q]
+                        theta = thq[q]
+                        nx, ny, nz = nxq[q], nyq[q], nzq[q]
+                        s1, s2, e1x, e1y, e1z = cov[q, 0], cov[q, 1], cov[q, 2], cov[q, 3], cov[q, 4]
                         sig1, sig2 = math.sqrt(maximum(s1, 0.0)), math.sqrt(maximum(s2, 0.0))
                         a_s1[y, x], a_s2[y, x] = sig1, sig2
                         it, wt = locate(ag0, ainv, an, theta, False)
@@ -471,45 +575,53 @@ def kernel(spec, diff, r0, r1, width, view, decode, idx, i_full, sat, noise_k, m
                         tx, ty, tz = e1x - dn * nx, e1y - dn * ny, e1z - dn * nz
                         inv = 1.0 / math.sqrt(tx * tx + ty * ty + tz * tz)
                         a_tangent[y, x, 0], a_tangent[y, x, 1], a_tangent[y, x, 2] = tx * inv, ty * inv, tz * inv
-            elif do_normals:
-                for l in sel[:n_spec]:
-                    hx, hy, hz = rr[l, 0] + vv[l, 0], rr[l, 1] + vv[l, 1], rr[l, 2] + vv[l, 2]
-                    inv = 1.0 / math.sqrt(hx * hx + hy * hy + hz * hz)
-                    nn[l, 0], nn[l, 1], nn[l, 2] = hx * inv, hy * inv, hz * inv
-            # --- what every pixel gets: the specular normal, view angle, albedo, confidence, validity
-            q = 0
-            for l in range(n):
-                x = x0 + l
-                flags = flg[l]
-                specular = q < n_spec and sel[q] == u64(l)
-                if specular:
-                    q += 1
-                elif do_normals:
-                    # what the numpy path computes from a NaN reflection vector
-                    nn[l, 0] = nn[l, 1] = nn[l, 2] = th[l] = nan
-                    if do_rough:
-                        a_sigma[y, x] = a_m[y, x] = a_alpha[y, x] = a_mu[y, x] = a_tail[y, x] = nan
-                        a_tailu[y, x] = a_coeff[y, x] = nan
-                        flags |= 64  # out_of_table: no m, and not below the resolution
-                        if do_aniso:
+                    for l in range(n):
+                        if not (sfull[l] > 0):
+                            x = u64(x0 + l)
                             a_s1[y, x] = a_s2[y, x] = a_m1[y, x] = a_m2[y, x] = nan
                             a_tangent[y, x, 0] = a_tangent[y, x, 1] = a_tangent[y, x, 2] = nan
-                if do_normals:
-                    a_nspec[y, x, 0], a_nspec[y, x, 1], a_nspec[y, x, 2] = nn[l, 0], nn[l, 1], nn[l, 2]
-                    view_deg = th[l] * deg
+            elif do_normals:
+                for q in range(n_spec):
+                    hx, hy, hz = rx_[q] + vx_[q], ry_[q] + vy_[q], rz_[q] + vz_[q]
+                    inv = 1.0 / math.sqrt(hx * hx + hy * hy + hz * hz)
+                    nxq[q], nyq[q], nzq[q] = hx * inv, hy * inv, hz * inv
+            if do_normals:
+                for q in range(n_spec):
+                    l = sel[q]
+                    nxd[l], nyd[l], nzd[l], th[l] = nxq[q], nyq[q], nzq[q], thq[q]
+            # --- what every pixel gets: the specular normal, view angle, albedo, confidence, validity
+            if do_normals:
+                for l in range(n):
+                    x = u64(x0 + l)
+                    specular = sfull[l] > 0
+                    # no specular signal: what the numpy path computes from a NaN reflection vector
+                    a_nspec[y, x, 0] = nxd[l] if specular else nan
+                    a_nspec[y, x, 1] = nyd[l] if specular else nan
+                    a_nspec[y, x, 2] = nzd[l] if specular else nan
+                    view_deg = th[l] * deg if specular else nan
                     a_view[y, x] = view_deg
-                    if view_deg > grazing_deg:
-                        flags |= 32
-                for c in range(ca):
-                    albedo_out[y, x, c] = nan_to_num(np.float32(rowF[x, c]) / np.float32(irr[l])
-                                                     if do_normals else rowF[x, c], big)
-                c_ = conf[l]
-                for j in range(soft.shape[0]):
-                    if flags & int(soft[j, 0]):
-                        c_ *= soft[j, 1]
-                if (flags & hard) or not (rowS[i1, x] > 0):
-                    c_ = 0.0
-                c_ = np.float32(c_)
+                    flg[l] = flg[l] | 32 if view_deg > grazing_deg else flg[l]
+            if ca == 3:
+                for l in range(n):
+                    x = u64(x0 + l)
+                    ir = np.float32(irr[l])
+                    for c in range(3):
+                        albedo_out[y, x, c] = nan_to_num(np.float32(rowF[x, c]) / ir if do_normals else rowF[x, c],
+                                                         big)
+            else:
+                for l in range(n):
+                    x = u64(x0 + l)
+                    for c in range(ca):
+                        albedo_out[y, x, c] = nan_to_num(np.float32(rowF[x, c]) / np.float32(irr[l])
+                                                         if do_normals else rowF[x, c], big)
+            for j in range(soft.shape[0]):
+                bit, factor = int(soft[j, 0]), soft[j, 1]
+                for l in range(n):
+                    conf[l] = conf[l] * factor if flg[l] & bit else conf[l]
+            for l in range(n):
+                x = u64(x0 + l)
+                flags = flg[l]
+                c_ = np.float32(0.0 if (flags & hard) or not (sfull[l] > 0) else conf[l])
                 a_conf[y, x] = c_
                 flags_out[y, x] = flags
                 valid_out[y, x] = 1 if c_ >= min_conf else 0

@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+from lightstage.nodes.roughness import fused
 from lightstage.nodes.roughness.estimate import Capture, estimate_maps
 from lightstage.tools.validation.renderer import Sensor, expose
 from tests.roughness.conftest import LAYOUT
@@ -143,6 +144,27 @@ def test_input_layouts_mono_rgb_strided_read_only_and_other_dtypes(chart):
     ref, got = both(cap, prog, lut)
     assert np.all(got["flags"] & 128) and not got["valid"].any()
     assert_same_maps(ref, got)
+
+
+def test_the_kernels_own_view_vectors_are_numpys_to_the_bit(chart, monkeypatch):
+    """Without lens distortion the kernel makes each view vector itself (where there is specular signal); with
+    the view vectors of geometry.view_vectors given to it instead, as with distortion, every map is the same."""
+    sc, prog, lut, D, S = chart
+    cap = capture_of(sc, prog, D, S)
+    own = estimate_maps(cap, prog, lut).maps
+    prepare = fused.prepare
+
+    def view_vectors_given(*args, **kwargs):
+        prepared = prepare(*args, **kwargs)
+        prepared[9][10] = 0  # modes[10]: the kernel makes its view vectors
+        assert fused.needs_view(prepared)
+        return prepared
+
+    monkeypatch.setattr(fused, "prepare", view_vectors_given)
+    given = estimate_maps(cap, prog, lut).maps
+    assert np.isfinite(own["specular_normal"]).mean() > 0.3
+    for k in own:
+        assert own[k].tobytes() == given[k].tobytes(), k
 
 
 def test_unknown_kernel_is_refused(chart):
