@@ -222,7 +222,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     tail_, tailu_, shw, shu, mem = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     ct_, st_, cof, cfq = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     flq = np.empty(P, np.int64)
-    off_ = np.zeros(P, np.bool_)
+    off_, moved = np.zeros(P, np.bool_), np.zeros(P, np.bool_)
     for y in range(r0, r1):
         # the row's moments, pattern by pattern: one tuple lookup per row and contiguous loops over x
         rowS[:] = 0.0
@@ -425,13 +425,14 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                     gno[q] = 1.5 * nrq[q] / maximum(sigma2, 1e-12)
                     scell[q], sw[q] = locate_f(sg0, sinv, sn, sg[q], False)
                 for lookup in range(2):
-                    # look up, correct the mirror angle by the off-specular shift, look up again (the first time
-                    # without m, alpha and their spread: only the second look-up's are written)
-                    count = K if lookup else 2 * F + 3
+                    # look up, correct the mirror angle by the off-specular shift, look up again: where the first
+                    # shift was 0 (most pixels: a shift within its uncertainty is not applied) the angle is the
+                    # same to the bit, and so is all the second look-up would read, so its table reads are skipped
                     for q in range(ns):
                         tcell[q], tw[q] = locate_f(tg0, tinv, tn, thq[q], True)
                     for q in range(ns):
-                        interp_into(cells_flat, sn, K, int(tcell[q]), tw[q], int(scell[q]), sw[q], 0, count, lk, q)
+                        if lookup == 0 or moved[q]:
+                            interp_into(cells_flat, sn, K, int(tcell[q]), tw[q], int(scell[q]), sw[q], 0, K, lk, q)
                     for q in range(ns):
                         tb, tgx, tsc = lk[q, 2 * F], lk[q, 2 * F + 1], lk[q, 2 * F + 2]
                         gap = tgx - tb
@@ -468,9 +469,10 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         c = 0.0 if k == 0 else c
                         mem[q] = F - 1.0 if k == F else c  # in [0, F - 1]
                     for q in range(ns):
-                        lo = min(max(int(mem[q]), 0), F - 2)
-                        interp_into(members_flat, sn, KM, int(tcell[q]), tw[q], int(scell[q]), sw[q], lo * 4, 8,
-                                    sh8, q)
+                        if lookup == 0 or moved[q]:
+                            lo = min(max(int(mem[q]), 0), F - 2)
+                            interp_into(members_flat, sn, KM, int(tcell[q]), tw[q], int(scell[q]), sw[q], lo * 4, 8,
+                                        sh8, q)
                     for q in range(ns):
                         member = mem[q]
                         lo = min(max(int(member), 0), F - 2)
@@ -488,6 +490,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         sgn = 1.0 if cs_ > 0 else (-1.0 if cs_ < 0 else 0.0)
                         applied = sgn * min(abs(cs_), 2 * max(abs(cs_) - us_, 0.0))
                         applied = 0.0 if off_[q] else applied
+                        moved[q] = applied != 0 if lookup == 0 else moved[q]
                         thq[q] = clip((am[q] - applied) * 0.5, 0.0, math.pi / 2)
                 # --- the normal, the maps read at the final view angle, flags and confidence
                 for q in range(ns):
