@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import time
 
@@ -317,14 +318,18 @@ def per_bin(m_true, nerr, mrel, theta, tmax=60.0):
     return rows
 
 
-def _direct(S, D, K, pose, prog, lut) -> tuple[dict, float]:
-    """The direct method on a gradient session: (maps, seconds), timed after a warm run."""
+def _direct(S, D, K, pose, prog, lut, runs: int = 7) -> tuple[dict, float]:
+    """The direct method on a gradient session: (maps, seconds), the median of ``runs`` after a warm run (one
+    estimate of a 256^2 session takes ~20 ms, so a single one is at the mercy of the machine's noise)."""
     cap = Capture({p: S[i] for i, p in enumerate(prog.patterns)}, {p: D[i] for i, p in enumerate(prog.patterns)},
                   K, pose)
     estimate_maps(cap, prog, lut)  # warm: tables, thread pool
-    t0 = time.perf_counter()
-    maps = estimate_maps(cap, prog, lut).maps
-    return maps, time.perf_counter() - t0
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        maps = estimate_maps(cap, prog, lut).maps
+        times.append(time.perf_counter() - t0)
+    return maps, statistics.median(times)
 
 
 def _fit(So, v, layout, sd, solver) -> tuple[dict, float]:
