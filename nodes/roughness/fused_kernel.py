@@ -60,23 +60,10 @@ def nan_to_num(x, big):
 
 
 @helper
-def locate(g0, inv, n, x, clamp):
-    """lut._locate for one value: (cell, weight); the weight is NaN outside the grid unless clamped."""
-    top = n - 1
-    f = (x - g0) * inv
-    inside = clamp or ((f >= -1e-6) and (f <= top + 1e-6))
-    if not (f >= 0.0):
-        f = 0.0
-    if f > top:
-        f = float(top)
-    i = min(int(f), top - 1)
-    return i, ((f - i) if inside else nan)
-
-
-@helper
 def locate_f(g0, inv, n, x, clamp):
-    """:func:`locate` with the cell as a float (np.floor rather than a conversion to an integer, which AVX2
-    cannot do four at a time), so that a loop of it vectorises; the same cell and weight."""
+    """lut._locate for one value: (cell, weight), the weight NaN outside the grid unless clamped; the cell as a
+    float (np.floor rather than a conversion to an integer, which AVX2 cannot do four at a time), so that a loop
+    of it vectorises."""
     top = n - 1
     f = (x - g0) * inv
     inside = clamp or ((f >= -1e-6) and (f <= top + 1e-6))
@@ -86,6 +73,13 @@ def locate_f(g0, inv, n, x, clamp):
         f = float(top)
     i = min(np.floor(f), top - 1.0)
     return i, ((f - i) if inside else nan)
+
+
+@helper
+def locate(g0, inv, n, x, clamp):
+    """:func:`locate_f` with the cell as an integer (for a pixel at a time)."""
+    i, w = locate_f(g0, inv, n, x, clamp)
+    return int(i), w
 
 
 @helper
@@ -204,7 +198,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     dpx, dpy, dpz, doa, dob = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     dbias = np.empty((P, 4), np.float32)  # the diffuse normal's bias (3) and irradiance, per pixel
     # per specular pixel
-    sq, mxq, myq, mzq, nrq = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
+    sq, mxq, myq, mzq, nrq = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)  # m_1, m_x..z, noise
     vx_, vy_, vz_, rx_, ry_, rz_ = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     nxq, nyq, nzq, thq = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     eq = np.empty((5, P))  # E[q0], E[q1], E[q2], E[q-1], E[q-2]
@@ -214,14 +208,14 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     sdd, scc = np.empty(P), np.empty(P)
     cov = np.empty((P, 5))  # sigma1^2, sigma2^2, e1 (trace method and anisotropic maps)
     tcell, tw, scell, sw = np.empty(P), np.empty(P), np.empty(P), np.empty(P)  # table cells and weights
-    lk = np.empty((P, K), np.float32)
-    shp = np.empty((P, 2), np.float32)
-    sh8 = np.empty((P, 8), np.float32)
-    itg, hF = np.empty((F, P)), np.empty((F, P))
-    kF = np.empty(P, np.int64)
+    lk = np.empty((P, K), np.float32)  # the cells table read (see fused.packed_tables)
+    shp = np.empty((P, 2), np.float32)  # the lobe shape table read
+    sh8 = np.empty((P, 8), np.float32)  # the two Fresnel members' shifts either side of the pixel's
+    itg, hF = np.empty((F, P)), np.empty((F, P))  # each member's lobe integral and residual
+    kF = np.empty(P, np.int64)  # the first member at or below zero
     tail_, tailu_, shw, shu, mem = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
-    ct_, st_, cof, cfq = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
-    flq = np.empty(P, np.int64)
+    ct_, st_, cof, cfq = np.empty(P), np.empty(P), np.empty(P), np.empty(P)  # cos, sin theta; albedo coeff; conf
+    flq = np.empty(P, np.int64)  # flags
     off_, moved = np.zeros(P, np.bool_), np.zeros(P, np.bool_)
     for y in range(r0, r1):
         # the row's moments, pattern by pattern: one tuple lookup per row and contiguous loops over x
