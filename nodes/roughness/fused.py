@@ -32,6 +32,8 @@ from lightstage.messages.geometry import distortion_coefficients, ray_matrix
 
 from .lut import OCTA_GRID, SHAPE_ITERATIONS, RoughnessLUT
 
+#: Where :func:`prepare`'s tuple holds the kernel's modes, and the mode by which the kernel makes the view vectors.
+PREPARED_MODES, MODE_OWN_RAYS = 9, 10
 #: Moments the kernel reads, in this order (index -1 when the session lacks one).
 MOMENTS = ("1", "x", "y", "z", "q0", "q1", "q2", "q-1", "q-2")
 #: 2-D outputs, in the order of the kernel's ``out2`` tuple.
@@ -181,8 +183,8 @@ def prepare(cap, available: list[str], decode: np.ndarray, names, lut: Roughness
 def needs_view(prepared: tuple) -> bool:
     """Whether :func:`estimate_rows` needs the rows' view vectors: with lens distortion (undistorting is
     iterative, numpy's) and normals to estimate."""
-    modes = prepared[9]
-    return bool(modes[0]) and not modes[10]
+    modes = prepared[PREPARED_MODES]
+    return bool(modes[0]) and not modes[MODE_OWN_RAYS]
 
 
 def estimate_rows(prepared: tuple, rows: slice, view: np.ndarray | None) -> None:

@@ -152,16 +152,18 @@ def test_the_kernels_own_view_vectors_are_numpys_to_the_bit(chart, monkeypatch):
     sc, prog, lut, D, S = chart
     cap = capture_of(sc, prog, D, S)
     own = estimate_maps(cap, prog, lut).maps
-    prepare = fused.prepare
+    prepare, given_to = fused.prepare, []
 
     def view_vectors_given(*args, **kwargs):
         prepared = prepare(*args, **kwargs)
-        prepared[9][10] = 0  # modes[10]: the kernel makes its view vectors
-        assert fused.needs_view(prepared)
+        assert not fused.needs_view(prepared)
+        prepared[fused.PREPARED_MODES][fused.MODE_OWN_RAYS] = 0  # the view vectors given, as with distortion
+        given_to.append(fused.needs_view(prepared))
         return prepared
 
     monkeypatch.setattr(fused, "prepare", view_vectors_given)
     given = estimate_maps(cap, prog, lut).maps
+    assert given_to == [True]
     assert np.isfinite(own["specular_normal"]).mean() > 0.3
     for k in own:
         assert own[k].tobytes() == given[k].tobytes(), k
