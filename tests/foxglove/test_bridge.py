@@ -42,7 +42,12 @@ def message_class(schema_b64: str, name: str):
     return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
 
 
-async def watch(port: int, topics: set, start_session, want_frames: int, timeout_s: float):
+async def watch(port: int, topics: set, start_session, session_running, want_frames: int, timeout_s: float):
+    """Subscribe to ``topics``, then start sessions until ``want_frames`` photographs came through. The
+    protocol has no subscribe acknowledgement and the bridge's subscription is latest-mode, so one session
+    may come through short (its first frames published before the server took the subscription, later
+    ones superseded on a loaded machine: seen as 5 of 14 in CI); another session starts once the last one
+    has ended, never while it runs."""
     import websockets
     channels, subscribed, got = {}, {}, []
     async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
@@ -55,6 +60,8 @@ async def watch(port: int, topics: set, start_session, want_frames: int, timeout
                 raw = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except asyncio.TimeoutError:
                 raw = None
+                if started and not session_running():  # a quiet second, the session over: another one
+                    start_session()
             if isinstance(raw, str):
                 op = json.loads(raw)
                 if op["op"] == "advertise":
@@ -89,23 +96,31 @@ def test_bridge_serves_frames_as_raw_images_and_state_as_json(launch, tmp_path):
             break
         assert time.monotonic() < deadline, bridge
     sessions = []
+
+    def session_running() -> bool:
+        return client.command("lights", "result", {"session": sessions[-1]})["status"] == "running"
+
     got = asyncio.run(watch(port, {"cam0/frames", "cam0/frames/meta", "lights/state"},
-                            lambda: sessions.append(capture(client, wait=False)["session"]), 6, 90))
+                            lambda: sessions.append(capture(client, wait=False)["session"]), session_running,
+                            6, 90))
     assert sessions, "the channels were never all advertised"
+    assert len(sessions) <= 5, f"{len(sessions)} sessions for 6 frames: the bridge loses most of each"
     frames = [g for g in got if g[0] == "cam0/frames"]
     metas = {g[1]: json.loads(g[3]) for g in got if g[0] == "cam0/frames/meta"}
     states = [json.loads(g[3]) for g in got if g[0] == "lights/state"]
     assert len(frames) >= 6 and states and all(len(s["levels"]) == 156 for s in states)
     cam = SimCamera(64, 64)
     patterns = pattern_set("isotropic")
-    rig = SimRig(sessions[0], "cam0", cam, even_layout(), patterns, 16, {"name": "orange"}, SensorParams())
+    rigs = {sid: SimRig(sid, "cam0", cam, even_layout(), patterns, 16, {"name": "orange"}, SensorParams())
+            for sid in sessions}
     checked = 0
     for topic, log_time, ch, payload in frames:
         assert ch["schemaName"] == "foxglove.RawImage" and ch["encoding"] == "protobuf"
         img = message_class(ch["schema"], "foxglove.RawImage").FromString(payload)
         meta = metas.get(log_time)
-        if meta is None or meta["session"] != sessions[0]:
+        if meta is None:
             continue
+        rig = rigs[meta["session"]]  # a frame of a session this test did not start is a failure too
         assert (img.width, img.height, img.encoding, img.step) == (64, 64, "rgb8", 3 * 64)
         assert img.timestamp.seconds * 10**9 + img.timestamp.nanos == meta["capture_ns"]
         truth = rig.photograph(meta["step"], meta.get("attempt", 0), meta["pattern"], meta["polarization"],
