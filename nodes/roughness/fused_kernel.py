@@ -85,8 +85,9 @@ def locate(g0, inv, n, x, clamp):
 @helper
 def interp_into(flat, nb, K, ia, wa, ib, wb, k0, count, out, row):
     """Channels k0 .. k0 + count of a table flattened as [(a * nb + b) * K + k], bilinear in float32 (as
-    lut._interp2 computes it): out[row, :count]. Contiguous channels, so the loop vectorises; ``row``
-    rather than a view out[row], whose reference count would be updated per pixel."""
+    lut._interp2 computes it): out[:count, row]. Channel-major, so that the stages reading the values loop over
+    consecutive pixels (a table read itself is a pixel at a time); ``row`` rather than a view out[:, row],
+    whose reference count would be updated per pixel."""
     K_ = u64(K)
     b00 = (u64(ia) * u64(nb) + u64(ib)) * K_ + u64(k0)
     b01 = b00 + K_
@@ -98,7 +99,7 @@ def interp_into(flat, nb, K, ia, wa, ib, wb, k0, count, out, row):
         j = u64(k)
         lo = flat[b00 + j] + (flat[b01 + j] - flat[b00 + j]) * wb32
         hi = flat[b10 + j] + (flat[b11 + j] - flat[b10 + j]) * wb32
-        out[r, j] = lo + (hi - lo) * wa32
+        out[j, r] = lo + (hi - lo) * wa32
 
 
 @helper
@@ -196,7 +197,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     nxd, nyd, nzd, th = np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     sel = np.empty(P, np.uint64)  # unsigned: see u64
     dpx, dpy, dpz, doa, dob = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
-    dbias = np.empty((P, 4), np.float32)  # the diffuse normal's bias (3) and irradiance, per pixel
+    dbias = np.empty((4, P), np.float32)  # the diffuse normal's bias (3) and irradiance
     # per specular pixel
     sq, mxq, myq, mzq, nrq = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)  # m_1, m_x..z, noise
     vx_, vy_, vz_, rx_, ry_, rz_ = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
@@ -206,11 +207,12 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     sg2, res, sg, gg, gno = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
     lobe = np.empty((13, P))  # the shaped sigma's terms: q (3), a (3), b (3), |q|^2, k0, alpha_g, beta_g
     sdd, scc = np.empty(P), np.empty(P)
-    cov = np.empty((P, 5))  # sigma1^2, sigma2^2, e1 (trace method and anisotropic maps)
+    cov = np.empty((5, P))  # sigma1^2, sigma2^2, e1 (trace method and anisotropic maps)
     tcell, tw, scell, sw = np.empty(P), np.empty(P), np.empty(P), np.empty(P)  # table cells and weights
-    lk = np.empty((P, K), np.float32)  # the cells table read (see fused.packed_tables)
-    shp = np.empty((P, 2), np.float32)  # the lobe shape table read
-    sh8 = np.empty((P, 8), np.float32)  # the two Fresnel members' shifts either side of the pixel's
+    # the table reads, channel by channel (see interp_into)
+    lk = np.empty((K, P), np.float32)  # the cells table (see fused.packed_tables)
+    shp = np.empty((2, P), np.float32)  # the lobe shape table
+    sh8 = np.empty((8, P), np.float32)  # the two Fresnel members' shifts either side of the pixel's
     itg, hF = np.empty((F, P)), np.empty((F, P))  # each member's lobe integral and residual
     kF = np.empty(P, np.int64)  # the first member at or below zero
     tail_, tailu_, shw, shu, mem = np.empty(P), np.empty(P), np.empty(P), np.empty(P), np.empty(P)
@@ -346,8 +348,8 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                     interp_into(diffuse_flat, on, 4, int(ia), wa, int(ib), wb, 0, 4, dbias, l)
                 for l in range(n):
                     x = u64(x0 + l)
-                    nx, ny, nz = dpx[l] + dbias[l, 0], dpy[l] + dbias[l, 1], dpz[l] + dbias[l, 2]
-                    irr[l] = dbias[l, 3]
+                    nx, ny, nz = dpx[l] + dbias[0, l], dpy[l] + dbias[1, l], dpz[l] + dbias[2, l]
+                    irr[l] = dbias[3, l]
                     inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz)
                     a_ndiff[y, x, 0], a_ndiff[y, x, 1], a_ndiff[y, x, 2] = nx * inv, ny * inv, nz * inv
             if do_rough:
@@ -360,10 +362,10 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         mxx, myy = (1 - mzz + 2 * q2) / 2, (1 - mzz - 2 * q2) / 2
                         s1, s2, e1x, e1y, e1z = tangent_covariance(rx_[q], ry_[q], rz_[q], mxx, myy, mzz, eq[4, q],
                                                                    eq[1, q], eq[3, q])
-                        cov[q, 0], cov[q, 1], cov[q, 2], cov[q, 3], cov[q, 4] = s1, s2, e1x, e1y, e1z
+                        cov[0, q], cov[1, q], cov[2, q], cov[3, q], cov[4, q] = s1, s2, e1x, e1y, e1z
                 if trace:
                     for q in range(ns):
-                        sg2[q], res[q] = (cov[q, 0] + cov[q, 1]) / 2, nan
+                        sg2[q], res[q] = (cov[0, q] + cov[1, q]) / 2, nan
                 else:
                     # moments.ShapedSigma: p in the plane of v and r, perpendicular to r; s = r x p
                     for q in range(ns):
@@ -399,7 +401,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         for q in range(ns):
                             interp_into(shape_flat, sn, 2, int(tcell[q]), tw[q], int(scell[q]), sw[q], 0, 2, shp, q)
                         for q in range(ns):
-                            dd, cc = nan_to_num(shp[q, 0], big), nan_to_num(shp[q, 1], big)
+                            dd, cc = nan_to_num(shp[0, q], big), nan_to_num(shp[1, q], big)
                             sdd[q], scc[q] = dd, cc
                             sg2[q] = (1.0 - (lobe[10, q] - dd * lobe[11, q] - cc * lobe[12, q])) / 3.0
                     for q in range(ns):
@@ -428,7 +430,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         if lookup == 0 or moved[q]:
                             interp_into(cells_flat, sn, K, int(tcell[q]), tw[q], int(scell[q]), sw[q], 0, K, lk, q)
                     for q in range(ns):
-                        tb, tgx, tsc = lk[q, 2 * F], lk[q, 2 * F + 1], lk[q, 2 * F + 2]
+                        tb, tgx, tsc = lk[2 * F, q], lk[2 * F + 1, q], lk[2 * F + 2, q]
                         gap = tgx - tb
                         tail = (gg[q] - tb) / gap if gap > 0.01 else nan
                         scatter = nan_to_num(tsc, big)
@@ -446,7 +448,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                     for j in range(F):
                         f0j = f0[j]
                         for q in range(ns):
-                            itg[j, q] = (1 - shw[q]) * lk[q, j] + shw[q] * lk[q, F + j]
+                            itg[j, q] = (1 - shw[q]) * lk[j, q] + shw[q] * lk[F + j, q]
                             hj = sq[q] / itg[j, q] - f0j
                             hF[j, q] = hj if math.isfinite(hj) else math.inf  # outside a member's table: below it
                     kF[:ns] = F
@@ -472,10 +474,10 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         lo = min(max(int(member), 0), F - 2)
                         wm32 = np.float32(member - lo)
                         w = shw[q]
-                        sh0 = sh8[q, 0] + (sh8[q, 4] - sh8[q, 0]) * wm32
-                        sh1 = sh8[q, 1] + (sh8[q, 5] - sh8[q, 1]) * wm32
-                        sh2 = sh8[q, 2] + (sh8[q, 6] - sh8[q, 2]) * wm32
-                        sh3 = sh8[q, 3] + (sh8[q, 7] - sh8[q, 3]) * wm32
+                        sh0 = sh8[0, q] + (sh8[4, q] - sh8[0, q]) * wm32
+                        sh1 = sh8[1, q] + (sh8[5, q] - sh8[1, q]) * wm32
+                        sh2 = sh8[2, q] + (sh8[6, q] - sh8[2, q]) * wm32
+                        sh3 = sh8[3, q] + (sh8[7, q] - sh8[3, q]) * wm32
                         shift = (1 - w) * sh0 + w * sh2
                         shift_u = (1 - w) * sh1 + w * sh3
                         shu[q] = shift_u
@@ -503,7 +505,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                     ex, ey, ez = nan_to_num(ex * inv, big), nan_to_num(ey * inv, big), nan_to_num(ez * inv, big)
                     ct, st = ct_[q], st_[q]
                     nxq[q], nyq[q], nzq[q] = ct * vx + st * ex, ct * vy + st * ey, ct * vz + st * ez
-                    m, m_spread = lk[q, 2 * F + 3], lk[q, 2 * F + 5]
+                    m, m_spread = lk[2 * F + 3, q], lk[2 * F + 5, q]
                     member = mem[q]
                     lo = min(max(int(member), 0), F - 2)
                     at = itg[lo, q] + (itg[lo + 1, q] - itg[lo, q]) * (member - lo)
@@ -540,8 +542,8 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                 for q in range(ns):
                     l = sel[q]
                     x = u64(x0) + l
-                    a_sigma[y, x], a_m[y, x], a_alpha[y, x] = sg[q], lk[q, 2 * F + 3], lk[q, 2 * F + 4]
-                    a_mu[y, x], a_tail[y, x], a_tailu[y, x] = lk[q, 2 * F + 5], tail_[q], tailu_[q]
+                    a_sigma[y, x], a_m[y, x], a_alpha[y, x] = sg[q], lk[2 * F + 3, q], lk[2 * F + 4, q]
+                    a_mu[y, x], a_tail[y, x], a_tailu[y, x] = lk[2 * F + 5, q], tail_[q], tailu_[q]
                     a_coeff[y, x] = cof[q]
                     flg[l], conf[l] = flq[q], cfq[q]
                 if do_aniso:
@@ -549,7 +551,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         x = u64(x0) + sel[q]
                         theta = thq[q]
                         nx, ny, nz = nxq[q], nyq[q], nzq[q]
-                        s1, s2, e1x, e1y, e1z = cov[q, 0], cov[q, 1], cov[q, 2], cov[q, 3], cov[q, 4]
+                        s1, s2, e1x, e1y, e1z = cov[0, q], cov[1, q], cov[2, q], cov[3, q], cov[4, q]
                         sig1, sig2 = math.sqrt(maximum(s1, 0.0)), math.sqrt(maximum(s2, 0.0))
                         a_s1[y, x], a_s2[y, x] = sig1, sig2
                         it, wt = locate(ag0, ainv, an, theta, False)
