@@ -127,21 +127,23 @@ def tangent_covariance(rx, ry, rz, mxx, myy, mzz, mxy, mxz, myz):
 
 
 @helper
-def channel_mean_row(a, y, width, channels, out):
-    """out[x] = the mean of a[y, x, :] in float64, summed from 0.0 in channel order; one and three channels
-    have their own loops so that they vectorise over x (a loop over an unknown channel count does not)."""
+def channel_mean_chunk(a, y, x0, n, channels, out):
+    """out[l] = the mean of a[y, x0 + l, :] for l < n, in float64, summed from 0.0 in channel order; one and
+    three channels have their own loops so that they vectorise (a loop over an unknown channel count does not)."""
+    y_, x0_ = u64(y), u64(x0)
     if channels == 1:
-        for x in range(width):
-            out[x] = 0.0 + a[y, x, 0]
+        for l in range(n):
+            out[l] = 0.0 + a[y_, x0_ + u64(l), 0]
     elif channels == 3:
-        for x in range(width):
-            out[x] = (((0.0 + a[y, x, 0]) + a[y, x, 1]) + a[y, x, 2]) / 3
+        for l in range(n):
+            x = x0_ + u64(l)
+            out[l] = (((0.0 + a[y_, x, 0]) + a[y_, x, 1]) + a[y_, x, 2]) / 3
     else:
-        for x in range(width):
+        for l in range(n):
             acc = 0.0
             for c in range(channels):
-                acc += a[y, x, c]
-            out[x] = acc / channels
+                acc += a[y_, x0_ + u64(l), c]
+            out[l] = acc / channels
 
 
 #: Pixels per stage: a row is processed in chunks, each stage over the chunk's pixels before the next stage, so
@@ -179,10 +181,6 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     a_nspec, a_ndiff, a_tangent = out3
     i1, ix, iy, iz, iq0, iq1, iq2, iqm1, iqm2 = idx[0], idx[1], idx[2], idx[3], idx[4], idx[5], idx[6], idx[7], \
         idx[8]
-    rowS = np.empty((n_mom, width))
-    rowD = np.empty((4, width))  # the diffuse's moments 1, x, y, z: all the estimate reads of it
-    mono = np.empty(width)
-    rowF = np.empty((width, ca))
     d_moments = np.array([i1, ix, iy, iz]) if ix >= 0 else np.array([i1])
     d_used = np.zeros(n_pat, np.bool_)
     for j in range(n_pat):
@@ -219,30 +217,10 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     ct_, st_, cof, cfq = np.empty(P), np.empty(P), np.empty(P), np.empty(P)  # cos, sin theta; albedo coeff; conf
     flq = np.empty(P, np.int64)  # flags
     off_, moved = np.zeros(P, np.bool_), np.zeros(P, np.bool_)
+    # the chunk's moments: the specular's, the diffuse's 1, x, y, z (all the estimate reads of it), the full
+    # pattern's diffuse per channel (a chunk's, not a row's: a 4096-pixel row's would not stay in cache)
+    rowS, rowD, mono, rowF = np.empty((n_mom, P)), np.empty((4, P)), np.empty(P), np.empty((P, ca))
     for y in range(r0, r1):
-        # the row's moments, pattern by pattern: one tuple lookup per row and contiguous loops over x
-        rowS[:] = 0.0
-        rowD[:] = 0.0
-        for j in range(n_pat):
-            channel_mean_row(spec[j], y, width, cs, mono)
-            for i in range(n_mom):
-                k = decode[i, j]
-                if k != 0.0:
-                    for x in range(width):
-                        rowS[i, x] += mono[x] * k
-            b = diff[j]
-            if d_used[j]:  # (the second-order diffuse photographs are not read: nothing uses their moments)
-                channel_mean_row(b, y, width, cd, mono)
-                for i in range(len(d_moments)):
-                    k = decode[d_moments[i], j]
-                    if k != 0.0:
-                        for x in range(width):
-                            rowD[i, x] += mono[x] * k
-            if j == i_full:
-                k = decode[0, i_full]
-                for x in range(width):
-                    for c in range(ca):
-                        rowF[x, c] = b[y, x, c] * k
         vy0 = y - r0
         if own_rays:
             # geometry.pixel_rays without distortion, operation for operation: float64 to the ray, then float32
@@ -250,11 +228,35 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
             rt0, rt1, rt2 = rays[0, 1] * vc + rays[0, 2], rays[1, 1] * vc + rays[1, 2], rays[2, 1] * vc + rays[2, 2]
         for x0 in range(0, width, P):
             n = min(P, width - x0)
+            # --- the moments, pattern by pattern
+            rowS[:, :n] = 0.0
+            rowD[:, :n] = 0.0
+            for j in range(n_pat):
+                channel_mean_chunk(spec[j], y, x0, n, cs, mono)
+                for i in range(n_mom):
+                    k = decode[i, j]
+                    if k != 0.0:
+                        for l in range(n):
+                            rowS[i, l] += mono[l] * k
+                b = diff[j]
+                if d_used[j]:  # (the second-order diffuse photographs are not read: nothing uses their moments)
+                    channel_mean_chunk(b, y, x0, n, cd, mono)
+                    for i in range(len(d_moments)):
+                        k = decode[d_moments[i], j]
+                        if k != 0.0:
+                            for l in range(n):
+                                rowD[i, l] += mono[l] * k
+                if j == i_full:
+                    k = decode[0, i_full]
+                    for l in range(n):
+                        x = u64(x0 + l)
+                        for c in range(ca):
+                            rowF[l, c] = b[u64(y), x, c] * k
             # --- signal, saturation, noise
             for l in range(n):
                 x = u64(x0 + l)
-                s_full = rowS[i1, x]
-                d1 = rowD[0, x]
+                s_full = rowS[i1, l]
+                d1 = rowD[0, l]
                 a_spec[y, x] = s_full
                 sfull[l] = s_full
                 flags = 0
@@ -291,8 +293,8 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
             if do_normals:
                 # --- reflection vector and view angle (the specular pixels' moments gathered first)
                 for q in range(n_spec):
-                    x = u64(x0) + sel[q]
-                    sq[q], mxq[q], myq[q], mzq[q] = rowS[i1, x], rowS[ix, x], rowS[iy, x], rowS[iz, x]
+                    l = sel[q]
+                    sq[q], mxq[q], myq[q], mzq[q] = rowS[i1, l], rowS[ix, l], rowS[iy, l], rowS[iz, l]
                 if own_rays:
                     # the view vector (geometry.view_vectors) where it is needed only
                     for q in range(n_spec):
@@ -323,17 +325,16 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                 if do_rough:
                     n_eq = 5 if iqm1 >= 0 and iqm2 >= 0 else 3
                     for q in range(n_spec):
-                        x = u64(x0) + sel[q]
-                        eq[0, q], eq[1, q], eq[2, q] = rowS[iq0, x], rowS[iq1, x], rowS[iq2, x]
+                        l = sel[q]
+                        eq[0, q], eq[1, q], eq[2, q] = rowS[iq0, l], rowS[iq1, l], rowS[iq2, l]
                         if n_eq == 5:
-                            eq[3, q], eq[4, q] = rowS[iqm1, x], rowS[iqm2, x]
+                            eq[3, q], eq[4, q] = rowS[iqm1, l], rowS[iqm2, l]
                     for k in range(n_eq):
                         for q in range(n_spec):
                             eq[k, q] = eq[k, q] * rinv[q]
                 # --- the diffuse normal: the layout's bias removed (lut.diffuse_correct)
                 for l in range(n):
-                    x = u64(x0 + l)
-                    px, py, pz = rowD[1, x], rowD[2, x], rowD[3, x]
+                    px, py, pz = rowD[1, l], rowD[2, l], rowD[3, l]
                     inv = 1.0 / math.sqrt(px * px + py * py + pz * pz)
                     px, py, pz = px * inv, py * inv, pz * inv
                     so = 1.0 / (abs(px) + abs(py) + abs(pz))
@@ -605,14 +606,14 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                     x = u64(x0 + l)
                     ir = np.float32(irr[l])
                     for c in range(3):
-                        albedo_out[y, x, c] = nan_to_num(np.float32(rowF[x, c]) / ir if do_normals else rowF[x, c],
+                        albedo_out[y, x, c] = nan_to_num(np.float32(rowF[l, c]) / ir if do_normals else rowF[l, c],
                                                          big)
             else:
                 for l in range(n):
                     x = u64(x0 + l)
                     for c in range(ca):
-                        albedo_out[y, x, c] = nan_to_num(np.float32(rowF[x, c]) / np.float32(irr[l])
-                                                         if do_normals else rowF[x, c], big)
+                        albedo_out[y, x, c] = nan_to_num(np.float32(rowF[l, c]) / np.float32(irr[l])
+                                                         if do_normals else rowF[l, c], big)
             for j in range(soft.shape[0]):
                 bit, factor = int(soft[j, 0]), soft[j, 1]
                 for l in range(n):
