@@ -219,7 +219,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     off_, moved = np.zeros(P, np.bool_), np.zeros(P, np.bool_)
     # the chunk's moments: the specular's, the diffuse's 1, x, y, z (all the estimate reads of it), the full
     # pattern's diffuse per channel (a chunk's, not a row's: a 4096-pixel row's would not stay in cache)
-    rowS, rowD, mono, rowF = np.empty((n_mom, P)), np.empty((4, P)), np.empty(P), np.empty((P, ca))
+    momS, momD, mono, fullD = np.empty((n_mom, P)), np.empty((4, P)), np.empty(P), np.empty((P, ca))
     for y in range(r0, r1):
         vy0 = y - r0
         if own_rays:
@@ -229,15 +229,15 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
         for x0 in range(0, width, P):
             n = min(P, width - x0)
             # --- the moments, pattern by pattern
-            rowS[:, :n] = 0.0
-            rowD[:, :n] = 0.0
+            momS[:, :n] = 0.0
+            momD[:, :n] = 0.0
             for j in range(n_pat):
                 channel_mean_chunk(spec[j], y, x0, n, cs, mono)
                 for i in range(n_mom):
                     k = decode[i, j]
                     if k != 0.0:
                         for l in range(n):
-                            rowS[i, l] += mono[l] * k
+                            momS[i, l] += mono[l] * k
                 b = diff[j]
                 if d_used[j]:  # (the second-order diffuse photographs are not read: nothing uses their moments)
                     channel_mean_chunk(b, y, x0, n, cd, mono)
@@ -245,18 +245,18 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         k = decode[d_moments[i], j]
                         if k != 0.0:
                             for l in range(n):
-                                rowD[i, l] += mono[l] * k
+                                momD[i, l] += mono[l] * k
                 if j == i_full:
                     k = decode[0, i_full]
                     for l in range(n):
                         x = u64(x0 + l)
                         for c in range(ca):
-                            rowF[l, c] = b[u64(y), x, c] * k
+                            fullD[l, c] = b[u64(y), x, c] * k
             # --- signal, saturation, noise
             for l in range(n):
                 x = u64(x0 + l)
-                s_full = rowS[i1, l]
-                d1 = rowD[0, l]
+                s_full = momS[i1, l]
+                d1 = momD[0, l]
                 a_spec[y, x] = s_full
                 sfull[l] = s_full
                 flags = 0
@@ -294,7 +294,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                 # --- reflection vector and view angle (the specular pixels' moments gathered first)
                 for q in range(n_spec):
                     l = sel[q]
-                    sq[q], mxq[q], myq[q], mzq[q] = rowS[i1, l], rowS[ix, l], rowS[iy, l], rowS[iz, l]
+                    sq[q], mxq[q], myq[q], mzq[q] = momS[i1, l], momS[ix, l], momS[iy, l], momS[iz, l]
                 if own_rays:
                     # the view vector (geometry.view_vectors) where it is needed only
                     for q in range(n_spec):
@@ -326,15 +326,15 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                     n_eq = 5 if iqm1 >= 0 and iqm2 >= 0 else 3
                     for q in range(n_spec):
                         l = sel[q]
-                        eq[0, q], eq[1, q], eq[2, q] = rowS[iq0, l], rowS[iq1, l], rowS[iq2, l]
+                        eq[0, q], eq[1, q], eq[2, q] = momS[iq0, l], momS[iq1, l], momS[iq2, l]
                         if n_eq == 5:
-                            eq[3, q], eq[4, q] = rowS[iqm1, l], rowS[iqm2, l]
+                            eq[3, q], eq[4, q] = momS[iqm1, l], momS[iqm2, l]
                     for k in range(n_eq):
                         for q in range(n_spec):
                             eq[k, q] = eq[k, q] * rinv[q]
                 # --- the diffuse normal: the layout's bias removed (lut.diffuse_correct)
                 for l in range(n):
-                    px, py, pz = rowD[1, l], rowD[2, l], rowD[3, l]
+                    px, py, pz = momD[1, l], momD[2, l], momD[3, l]
                     inv = 1.0 / math.sqrt(px * px + py * py + pz * pz)
                     px, py, pz = px * inv, py * inv, pz * inv
                     so = 1.0 / (abs(px) + abs(py) + abs(pz))
@@ -606,14 +606,14 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                     x = u64(x0 + l)
                     ir = np.float32(irr[l])
                     for c in range(3):
-                        albedo_out[y, x, c] = nan_to_num(np.float32(rowF[l, c]) / ir if do_normals else rowF[l, c],
+                        albedo_out[y, x, c] = nan_to_num(np.float32(fullD[l, c]) / ir if do_normals else fullD[l, c],
                                                          big)
             else:
                 for l in range(n):
                     x = u64(x0 + l)
                     for c in range(ca):
-                        albedo_out[y, x, c] = nan_to_num(np.float32(rowF[l, c]) / np.float32(irr[l])
-                                                         if do_normals else rowF[l, c], big)
+                        albedo_out[y, x, c] = nan_to_num(np.float32(fullD[l, c]) / np.float32(irr[l])
+                                                         if do_normals else fullD[l, c], big)
             for j in range(soft.shape[0]):
                 bit, factor = int(soft[j, 0]), soft[j, 1]
                 for l in range(n):
