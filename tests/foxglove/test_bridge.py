@@ -43,7 +43,8 @@ def message_class(schema_b64: str, name: str):
 
 
 async def watch(port: int, topics: set, start_session, session_running, want_frames: int, timeout_s: float):
-    """Subscribe to ``topics``, then start sessions until ``want_frames`` photographs came through. The
+    """Subscribe to ``topics``, then start sessions until ``want_frames`` photographs came through with their
+    metadata (each on a channel of its own, so either may be the one lost). The
     protocol has no subscribe acknowledgement and the bridge's subscription is latest-mode, so one session
     may come through short (its first frames published before the server took the subscription, later
     ones superseded on a loaded machine: seen as 5 of 14 in CI); another session starts once the last one
@@ -55,7 +56,11 @@ async def watch(port: int, topics: set, start_session, session_running, want_fra
         assert ws.subprotocol == "foxglove.sdk.v1"
         deadline = time.monotonic() + timeout_s
         started = False
-        while time.monotonic() < deadline and len([g for g in got if g[0] == "cam0/frames"]) < want_frames:
+        def complete() -> int:
+            stamps = {topic: {g[1] for g in got if g[0] == topic} for topic in ("cam0/frames", "cam0/frames/meta")}
+            return len(stamps["cam0/frames"] & stamps["cam0/frames/meta"])
+
+        while time.monotonic() < deadline and complete() < want_frames:
             try:
                 raw = await asyncio.wait_for(ws.recv(), timeout=1.0)
             except asyncio.TimeoutError:
