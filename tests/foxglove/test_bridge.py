@@ -56,7 +56,8 @@ async def watch(port: int, topics: set, start_session, session_running, want_fra
         assert ws.subprotocol == "foxglove.sdk.v1"
         deadline = time.monotonic() + timeout_s
         started = False
-        def complete() -> int:
+
+        def complete() -> int:  # photographs that came with their metadata
             stamps = {topic: {g[1] for g in got if g[0] == topic} for topic in ("cam0/frames", "cam0/frames/meta")}
             return len(stamps["cam0/frames"] & stamps["cam0/frames/meta"])
 
@@ -132,6 +133,6 @@ def test_bridge_serves_frames_as_raw_images_and_state_as_json(launch, tmp_path):
                                rig.program.levels_of(meta["pattern"]))
         assert np.array_equal(np.frombuffer(img.data, np.uint8).reshape(64, 64, 3), (truth >> 8).astype(np.uint8))
         checked += 1
-    assert checked >= 5, (len(frames), len(metas))
+    assert checked >= 6, (len(frames), len(metas))  # the watch ran until 6 came with their metadata
     nodes = {n["name"]: n for n in client.request("nodes")}
     assert nodes["bridge"]["healthy"]
