@@ -467,9 +467,13 @@ def process_folder(folder: Path, out_root: Path | None, *, workers: int | None =
     Returns (MapsResult, sidecar, CaptureFolder).
     """
     from lightstage.nodes.roughness.pipeline import SessionInfo, process
+    from lightstage.nodes.separator import fused as separator_fused
     from lightstage.nodes.separator.separate import PairError, separate
 
     cap = load_folder(folder, progress=progress)
+    # the separator node's compiled pass, as live (numpy's results to the bit, a third of its time); from numba's
+    # cache ~1 s, most of it importing numba, which the estimate imports anyway
+    separator_fused.load()
     by = {(f.pattern, f.polarization): f for f in cap.frames}
     file_of = {(f.pattern, f.polarization): name for f, name in zip(cap.frames, cap.files)}
     frames = {}

@@ -342,6 +342,21 @@ def test_processing_reports_its_stages_in_order_and_bars_draw_them(small, tmp_pa
     assert quiet.getvalue() == ""
 
 
+def test_processing_separates_with_the_separator_nodes_compiled_pass(small, tmp_path):
+    """Offline separation takes the live separator's path (its compiled pass, equal to numpy's to the bit), not
+    numpy's: in a process of its own, so that no other test made the pass ready first."""
+    code = ("import sys; from pathlib import Path\n"
+            "from lightstage.nodes.separator import fused\n"
+            "from lightstage.tools.capture_folder import process_folder\n"
+            "assert not fused.ready()\n"
+            "process_folder(Path(sys.argv[1]), Path(sys.argv[2]))\n"
+            "print(fused.ready())\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(small), str(tmp_path / "maps")], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split()[-1] == "True"
+
+
 def test_map_files_hold_no_nan_say_their_colour_space_and_preview_only_what_was_measured(processed):
     """The documented fill policy, colour metadata and clean previews (nodes/roughness/mapfiles.py)."""
     import OpenEXR
