@@ -33,7 +33,7 @@ from lightstage.messages.geometry import distortion_coefficients, ray_matrix
 from .lut import OCTA_GRID, SHAPE_ITERATIONS, RoughnessLUT
 
 #: Where :func:`prepare`'s tuple holds the kernel's modes, and the mode by which the kernel makes the view vectors.
-PREPARED_MODES, MODE_OWN_RAYS = 9, 10
+PREPARED_MODES, MODE_OWN_RAYS = 10, 10
 #: Moments the kernel reads, in this order (index -1 when the session lacks one).
 MOMENTS = ("1", "x", "y", "z", "q0", "q1", "q2", "q-1", "q-2")
 #: 2-D outputs, in the order of the kernel's ``out2`` tuple.
@@ -114,7 +114,7 @@ def warm() -> None:
     z2, z3, img = np.zeros((1, 1), f32), np.zeros((1, 1, 3), f32), uniform([np.zeros((1, 1), f32)])
     tables = (np.zeros((2, 2, 18), f32), np.zeros((2, 2, 6, 4), f32), np.zeros((2, 2, 2), f32),
               np.zeros((2, 2, 4), f32), np.zeros((2, 2, 2, 2), f32), np.zeros(15), np.zeros(6), np.zeros(2))
-    kernel(img, img, 0, 0, 0, z3, np.zeros((3, 3)), np.zeros((1, 1)), np.zeros(9, np.int64), 0,
+    kernel(img, img, 0, 0, 0, z3, np.zeros((3, 3)), np.zeros((1, 1)), np.zeros(9, np.int64), np.zeros(1, np.uint8), 0,
            np.zeros((1, 1), np.uint8), z2, np.zeros(11, np.int64), np.zeros(8), np.zeros((5, 2)), tables,
            (z2,) * len(OUT2), (z3,) * len(OUT3), np.zeros((1, 1, 1), f32), np.zeros((1, 1), np.uint8),
            np.zeros((1, 1), np.uint8))
@@ -139,6 +139,15 @@ def load(progress=None) -> bool:
     if progress is not None:
         progress("kernel", 1, 1)
     return bool(kernel.stats.cache_misses)
+
+
+def diffuse_read(decode: np.ndarray, names) -> np.ndarray:
+    """Which diffuse photographs (``decode``'s columns) the kernel reads, as uint8: those the moments 1, x, y, z
+    weigh (the diffuse albedo and normal; without all of x, y, z, no diffuse normal: the moment 1 only). No map
+    uses the others' moments (the second-order patterns'), so they are never read (``tools.bench.estimate``'s
+    floor skips them too)."""
+    rows = [names.index(m) for m in (("1", "x", "y", "z") if {"x", "y", "z"} <= set(names) else ("1",))]
+    return np.ascontiguousarray((decode[rows] != 0).any(axis=0), np.uint8)
 
 
 def prepare(cap, available: list[str], decode: np.ndarray, names, lut: RoughnessLUT, maps: dict, *,
@@ -174,7 +183,7 @@ def prepare(cap, available: list[str], decode: np.ndarray, names, lut: Roughness
     soft = np.array([[FLAGS[k], f] for k, f in SOFT_FLAGS.items()], np.float64)
     return (uniform([cap.specular[p] for p in available]), uniform([cap.diffuse[p] for p in available]),
             cap.shape[1], rays, np.ascontiguousarray(decode, np.float64),
-            np.array([names.index(m) if m in names else -1 for m in MOMENTS], np.int64),
+            np.array([names.index(m) if m in names else -1 for m in MOMENTS], np.int64), diffuse_read(decode, names),
             int(np.flatnonzero(decode[0])[0]), sat, noise_k, modes, params, soft, packed_tables(lut),
             tuple(maps.get(n, dummy2) for n in OUT2), tuple(maps.get(n, dummy3) for n in OUT3),
             albedo[..., None] if albedo.ndim == 2 else albedo, maps["flags"], maps["valid"])
@@ -192,11 +201,11 @@ def estimate_rows(prepared: tuple, rows: slice, view: np.ndarray | None) -> None
     vectors (h_rows, w, 3) where :func:`needs_view`, else None."""
     from .fused_kernel import kernel  # compiled once, then loaded from numba's cache
 
-    spec, diff, width, rays, decode, idx, i_full, sat, noise_k, modes, params, soft, tables, out2, out3, albedo, \
-        flags, valid = prepared
+    spec, diff, width, rays, decode, idx, diff_read, i_full, sat, noise_k, modes, params, soft, tables, out2, out3, \
+        albedo, flags, valid = prepared
     view = np.zeros((1, 1, 3), np.float32) if view is None else np.ascontiguousarray(view, np.float32)
-    kernel(spec, diff, rows.start, rows.stop, width, view, rays, decode, idx, i_full, sat, noise_k, modes, params,
-           soft, tables, out2, out3, albedo, flags, valid)
+    kernel(spec, diff, rows.start, rows.stop, width, view, rays, decode, idx, diff_read, i_full, sat, noise_k, modes,
+           params, soft, tables, out2, out3, albedo, flags, valid)
 
 
 if __name__ == "__main__":

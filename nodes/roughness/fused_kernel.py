@@ -152,7 +152,7 @@ CHUNK = 256
 
 
 @jit
-def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, noise_k, modes, params, soft, tables,
+def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, diff_read, i_full, sat, noise_k, modes, params, soft, tables,
            out2, out3, albedo_out, flags_out, valid_out):
     cells, members, shape_tab, diffuse_tab, aniso_tab, grids, f0, resolved_sigma = tables
     K = cells.shape[2]
@@ -182,10 +182,6 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
     i1, ix, iy, iz, iq0, iq1, iq2, iqm1, iqm2 = idx[0], idx[1], idx[2], idx[3], idx[4], idx[5], idx[6], idx[7], \
         idx[8]
     d_moments = np.array([i1, ix, iy, iz]) if ix >= 0 else np.array([i1])
-    d_used = np.zeros(n_pat, np.bool_)
-    for j in range(n_pat):
-        for i in range(len(d_moments)):
-            d_used[j] |= decode[d_moments[i], j] != 0.0
     # A chunk's state, one array per quantity so that the stages' loops vectorise: indexed by the pixel's place
     # in the chunk (l) for what every pixel gets, by its place among the chunk's pixels with specular signal
     # (q, the pixel sel[q]) for the specular stages, which run over those pixels only.
@@ -239,7 +235,7 @@ def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, i_full, sat, nois
                         for l in range(n):
                             momS[i, l] += mono[l] * k
                 b = diff[j]
-                if d_used[j]:  # (the second-order diffuse photographs are not read: nothing uses their moments)
+                if diff_read[j]:  # (fused.diffuse_read: the second-order diffuse photographs are not read)
                     channel_mean_chunk(b, y, x0, n, cd, mono)
                     for i in range(len(d_moments)):
                         k = decode[d_moments[i], j]

@@ -123,6 +123,26 @@ def test_anisotropic_set_without_a_second_order_pattern(aniso):
     assert_same_maps(estimate_maps(cap, prog, lut, kernel="numpy").maps, res.maps)
 
 
+@pytest.mark.parametrize("lost", ["", "y"])
+def test_the_diffuse_photographs_the_kernel_does_not_read_change_no_map(chart, lost):
+    """``fused.diffuse_read`` is what the kernel reads of the diffuse photographs (and what the estimation
+    benchmark's floor reads): the second-order ones, and without a full set of first-order patterns every one but
+    the full pattern's, can be NaN and every map stays the same to the bit."""
+    sc, prog, lut, D, S = chart
+    kept = [p for p in prog.patterns if p != lost]
+    names, decode = prog.decoder(kept)
+    read = dict(zip(kept, fused.diffuse_read(decode, names).astype(bool)))
+    unread = [p for p in kept if not read[p]]
+    assert unread == (["q0", "q1", "q2"] if not lost else [p for p in kept if p != "full"])
+    diffuse = {p: D[prog.index(p)] for p in kept}
+    cap = Capture({p: S[prog.index(p)] for p in kept}, diffuse, sc.camera.K, sc.camera.pose)
+    ref = estimate_maps(cap, prog, lut).maps
+    cap.diffuse = {p: np.full_like(a, np.nan) if p in unread else a for p, a in diffuse.items()}
+    got = estimate_maps(cap, prog, lut).maps
+    for k in ref:
+        assert ref[k].tobytes() == got[k].tobytes(), k
+
+
 def test_input_layouts_mono_rgb_strided_read_only_and_other_dtypes(chart):
     """Whatever the photographs' layout, the kernel reads them where they are (or copies the odd one)."""
     sc, prog, lut, D, S = chart
