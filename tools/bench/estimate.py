@@ -13,8 +13,15 @@ says its ``specular_fraction``). Timed side by side, interleaved:
   compiled beforehand), the fused kernel with its default threads (one per
   core) and with one thread;
 * ``numpy``: the reference numpy path (``kernel="numpy"``), default threads;
-* ``floor``: one tiled pass that reads every input once and writes every
-  output once (the least any implementation must move through memory), on
+* ``without specular signal``: the estimate on one thread of the same
+  photographs with the specular ones zero, so that it runs only what every
+  pixel gets (the moments, the diffuse normal and albedo, writing every map):
+  the row says what that part costs against the floor, and the rest, the
+  specular stages, per pixel with specular signal;
+* ``floor``: one tiled pass that reads every input the estimate reads once
+  (not the second-order diffuse photographs: no map uses their moments,
+  ``fused.diffuse_read``) and writes every output once at its dtype (the
+  least any implementation must move through memory), on
   one thread and on as many as the estimate's default; each estimate is
   judged against the floor on as many threads.
 
@@ -42,16 +49,20 @@ import numpy as np
 from lightstage.messages.layouts import even_layout
 from lightstage.messages.patterns import SETS, compile_program
 from lightstage.nodes.camera.sim import SimCamera, make_scene, render_patterns
+from lightstage.nodes.roughness import fused
 from lightstage.nodes.roughness.estimate import Capture, estimate_maps
 from lightstage.nodes.roughness.lut import get_lut
 
 
-def floor_pass(capture: Capture, out_shapes: dict, tile_px: int = 65536, workers: int = 1) -> dict:
+def floor_pass(capture: Capture, out_layout: dict, tile_px: int = 65536, workers: int = 1) -> dict:
     """Read every input once and write every output once, in the estimator's tiles, on ``workers`` threads (numpy
-    releases the GIL in its loops, as the kernel does), started as the estimator starts its own."""
+    releases the GIL in its loops, as the kernel does), started as the estimator starts its own.
+
+    ``out_layout``: each map's (shape, dtype), as the estimator returns it (the flags and validity are one byte
+    a pixel: the floor writes what the estimator writes, no more)."""
     h, w = capture.shape
     tile_rows = max(1, tile_px // w)
-    outs = {k: np.empty(s, np.float32) for k, s in out_shapes.items()}
+    outs = {k: np.empty(s, dt) for k, (s, dt) in out_layout.items()}
 
     def tile(r0: int) -> None:
         rows = slice(r0, min(h, r0 + tile_rows))
@@ -86,20 +97,26 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
     cap = Capture({p: S[i] for i, p in enumerate(program.patterns)},
                   {p: D[i] for i, p in enumerate(program.patterns)}, cam.K, cam.pose)
     del D, S
+    # the same photographs with no specular signal (written zeros: untouched zero pages would read faster)
+    cap_dark = Capture({p: np.full_like(a, 0.0) for p, a in cap.specular.items()}, cap.diffuse, cam.K, cam.pose)
+    # what the estimate reads of the photographs, and so the floor (see fused.diffuse_read)
+    names, decode = program.decoder(list(program.patterns))
+    read = fused.diffuse_read(decode, names)
+    cap_read = Capture(cap.specular, {p: cap.diffuse[p] for p, r in zip(program.patterns, read) if r}, cam.K, cam.pose)
     input_bytes = sum(a.nbytes for a in cap.specular.values()) + sum(a.nbytes for a in cap.diffuse.values())
     specular_fraction = float(np.mean(cap.specular["full"] > 0))  # the pixels the specular stages run on
-    res = estimate_maps(cap, program, lut)  # warm-up, and the output shapes for the floor
-    shapes = {k: v.shape for k, v in res.maps.items()}
+    res = estimate_maps(cap, program, lut)  # warm-up, and the outputs' layout for the floor
+    layout = {k: (v.shape, v.dtype) for k, v in res.maps.items()}
     output_bytes = sum(v.nbytes for v in res.maps.values())
     del res
     workers = min(4, os.cpu_count() or 1)  # estimate_maps's default
-    t_est, t_one, t_floor, t_floor_all, t_numpy = [], [], [], [], []
+    t_est, t_one, t_floor, t_floor_all, t_numpy, t_dark = [], [], [], [], [], []
     for i in range(repeats):  # interleaved, so machine noise hits all alike
         t0 = time.perf_counter()
-        floor_pass(cap, shapes)
+        floor_pass(cap_read, layout)
         t_floor.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        floor_pass(cap, shapes, workers=workers)
+        floor_pass(cap_read, layout, workers=workers)
         t_floor_all.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         estimate_maps(cap, program, lut)
@@ -107,6 +124,9 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
         t0 = time.perf_counter()
         estimate_maps(cap, program, lut, workers=1)
         t_one.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        estimate_maps(cap_dark, program, lut, workers=1)
+        t_dark.append(time.perf_counter() - t0)
         if i < numpy_repeats:
             t0 = time.perf_counter()
             estimate_maps(cap, program, lut, kernel="numpy")
@@ -119,8 +139,12 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
     tracemalloc.stop()
     est, one = statistics.median(t_est), statistics.median(t_one)
     flo, flo_all = statistics.median(t_floor), statistics.median(t_floor_all)
+    dark = statistics.median(t_dark)
+    n_specular = int(np.count_nonzero(cap.specular["full"] > 0))
     return {"size": size, "scene": scene_name, "specular_fraction": round(specular_fraction, 3),
             "megapixels": size * size / 1e6, "input_MB": round(input_bytes / 1e6, 1),
+            "input_read_MB": round((sum(a.nbytes for a in cap_read.specular.values())
+                                    + sum(a.nbytes for a in cap_read.diffuse.values())) / 1e6, 1),
             "output_MB": round(output_bytes / 1e6, 1), "workers": workers,
             # each side on as many threads as the other: all cores against the floor on all cores, one against one
             "estimate_s": _seconds(est), "floor_s": _seconds(flo_all), "ratio_to_floor": round(est / flo_all, 2),
@@ -128,6 +152,9 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
             "ratio_1_worker": round(one / flo, 2),
             "per_repeat_ratios": [round(e / f, 2) for e, f in zip(t_est, t_floor_all)],
             "per_repeat_ratios_1_worker": [round(e / f, 2) for e, f in zip(t_one, t_floor)],
+            # one thread: the part every pixel gets against the floor, the rest per pixel with specular signal
+            "without_specular_1_worker_s": _seconds(dark), "without_specular_ratio_1_worker": round(dark / flo, 2),
+            "specular_stages_ns_per_specular_pixel": round((one - dark) / max(n_specular, 1) * 1e9, 1),
             "numpy_s": _seconds(statistics.median(t_numpy)) if t_numpy else None,
             "numpy_over_fused": round(statistics.median(t_numpy) / est, 2) if t_numpy else None,
             "estimate_s_per_MP": round(est / (size * size / 1e6), 4),
@@ -155,7 +182,8 @@ def main(argv=None) -> None:
         rows.append(r)
         print(f"{size:5d}^2  estimate {r['estimate_s']:7.3f} s vs floor {r['floor_s']:6.3f} s, ratio "
               f"{r['ratio_to_floor']:5.2f}  (1 thread {r['estimate_1_worker_s']:.3f} s vs {r['floor_1_worker_s']:.3f} s, "
-              f"{r['ratio_1_worker']:.2f})  "
+              f"{r['ratio_1_worker']:.2f}; without specular signal {r['without_specular_ratio_1_worker']:.2f}, "
+              f"specular stages {r['specular_stages_ns_per_specular_pixel']:.0f} ns a specular pixel)  "
               f"numpy path {r['numpy_s'] or float('nan'):.3f} s  peak {r['peak_over_inputs']:.2f}x inputs",
               file=sys.stderr)
     main_row = next((r for r in rows if r["size"] == 2048), rows[-1])
