@@ -19,12 +19,24 @@ the main thread keeps answering commands and messages; ``done(result, error)``
 then runs in the main thread. A job never publishes or logs through ``ctx``
 (the sockets belong to the main thread); it can leave progress in an attribute
 that a handler or timer reads.
+
+Python's cyclic garbage collector would now and then stop a node for a full
+collection, which walks every object the process holds: 30-50 ms in a light
+controller or camera (~45 000 objects, most of them its imported modules),
+~170 ms in a node that imported numba, long enough to stall a capture step
+(measured with three 4 MP cameras: such a pause in the light controller made
+a 31 ms step). So the runner collects once and then freezes what the process
+holds (``gc.freeze``: later collections skip those objects) where a node has
+just settled: after ``on_start``, once the graph is ready, and whenever a
+handler or background job imported modules (a compiled kernel loaded, a
+simulator's scene at the first session), which the process then keeps.
 """
 
 from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import heapq
 import itertools
 import json
@@ -230,6 +242,29 @@ class Context:
         return False
 
 
+class GcPauses:
+    """Every garbage collection's pause in this process (a ``gc.callbacks`` observer), for the node's Stats."""
+
+    def __init__(self):
+        self.collections = [0, 0, 0]
+        self.longest_ms = 0.0
+        self.over_5_ms = 0
+        self._t0 = 0.0
+
+    def observe(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        ms = (time.perf_counter() - self._t0) * 1e3
+        self.collections[info["generation"]] += 1
+        self.longest_ms = max(self.longest_ms, ms)
+        self.over_5_ms += ms > 5
+
+    def summary(self) -> dict:
+        return {"frozen": gc.get_freeze_count(), "collections": list(self.collections),
+                "longest_pause_ms": round(self.longest_ms, 2), "pauses_over_5_ms": self.over_5_ms}
+
+
 class NodeRunner(Context):
     """Runs one node: sockets, event loop, stats, signals, supervision hooks."""
 
@@ -265,6 +300,9 @@ class NodeRunner(Context):
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
         self._jobs: queue.SimpleQueue | None = None  # started with the first background job
+        self._settled_modules = 0  # len(sys.modules) at the last _settle_heap
+        self._gc = GcPauses()
+        gc.callbacks.append(self._gc.observe)
         self._finished: queue.SimpleQueue = queue.SimpleQueue()
         self._health = (True, "")
         self._launcher_pid = int(os.environ.get("LIGHTSTAGE_LAUNCHER_PID", "0") or 0)
@@ -355,6 +393,16 @@ class NodeRunner(Context):
             except queue.Empty:
                 return
             self._call(done, result, error)
+
+    def _settle_heap(self) -> None:
+        """Collect, then freeze every object the process holds (see the module's docstring): later collections
+        walk only what was made since."""
+        t0 = time.perf_counter()
+        gc.collect()
+        gc.freeze()
+        self._settled_modules = len(sys.modules)
+        self.log.debug("node.heap_settled", f"{gc.get_freeze_count()} objects frozen, collected in "
+                       f"{(time.perf_counter() - t0) * 1e3:.1f} ms", frozen=gc.get_freeze_count())
 
     def stop(self, reason: str = "", code: int = 0) -> None:
         if not self._stopping:
@@ -473,6 +521,7 @@ class NodeRunner(Context):
                 if not self._graph_ready:
                     self._graph_ready = True
                     self._call(self.logic.on_graph_ready)
+                    self._settle_heap()
             elif isinstance(msg, NodeCommand):
                 self._run_command(msg)
             elif isinstance(msg, NodeShutdown):
@@ -547,6 +596,7 @@ class NodeRunner(Context):
         if self.control is None and not self._graph_ready:
             self._graph_ready = True
             self._call(self.logic.on_graph_ready)
+            self._settle_heap()
 
     def _publish_stats(self) -> None:
         if "stats" not in self._ports:
@@ -555,6 +605,7 @@ class NodeRunner(Context):
                  "log_counts": dict(self.log.counts), "log_suppressed": dict(self.log.suppressed)}
         if self.gate is not None:
             extra["reliable_gate"] = self.gate.counters()
+        extra["gc"] = self._gc.summary()
         try:
             extra.update(self.logic.stats_extra())
         except Exception as exc:  # noqa: BLE001
@@ -606,6 +657,7 @@ class NodeRunner(Context):
                       publishes=[p.topic for p in self.wiring.publications],
                       subscribes=[t for s in self.wiring.subscriptions for t in s.topics])
         self._call(self.logic.on_start)
+        self._settle_heap()
         self.call_every(self.params["stats_period_s"], self._publish_stats)
         poller = zmq.Poller()
         poller.register(self._wake_r, zmq.POLLIN)
@@ -658,6 +710,8 @@ class NodeRunner(Context):
             self._maybe_ready()  # joins serviced, confirmations received, or the wait for them over
             self._run_finished()
             self._run_timers()
+            if len(sys.modules) != self._settled_modules:  # a handler or job imported (a kernel loaded, say)
+                self._settle_heap()
         return self._shutdown()
 
     def _close_after_failed_setup(self) -> None:
