@@ -243,15 +243,20 @@ class Context:
 
 
 class GcPauses:
-    """Every garbage collection's pause in this process (a ``gc.callbacks`` observer), for the node's Stats."""
+    """The pauses of the garbage collections Python starts by itself in this process (a ``gc.callbacks``
+    observer; the runner's own collections to settle the heap are counted apart), for the node's Stats."""
 
     def __init__(self):
-        self.collections = [0, 0, 0]
+        self.collections = [0, 0, 0]  # per generation
         self.longest_ms = 0.0
         self.over_5_ms = 0
+        self.settles = 0
+        self.settling = False
         self._t0 = 0.0
 
     def observe(self, phase: str, info: dict) -> None:
+        if self.settling:
+            return
         if phase == "start":
             self._t0 = time.perf_counter()
             return
@@ -261,7 +266,7 @@ class GcPauses:
         self.over_5_ms += ms > 5
 
     def summary(self) -> dict:
-        return {"frozen": gc.get_freeze_count(), "collections": list(self.collections),
+        return {"frozen": gc.get_freeze_count(), "settles": self.settles, "collections": list(self.collections),
                 "longest_pause_ms": round(self.longest_ms, 2), "pauses_over_5_ms": self.over_5_ms}
 
 
@@ -398,8 +403,13 @@ class NodeRunner(Context):
         """Collect, then freeze every object the process holds (see the module's docstring): later collections
         walk only what was made since."""
         t0 = time.perf_counter()
-        gc.collect()
+        self._gc.settling = True
+        try:
+            gc.collect()
+        finally:
+            self._gc.settling = False
         gc.freeze()
+        self._gc.settles += 1
         self._settled_modules = len(sys.modules)
         self.log.debug("node.heap_settled", f"{gc.get_freeze_count()} objects frozen, collected in "
                        f"{(time.perf_counter() - t0) * 1e3:.1f} ms", frozen=gc.get_freeze_count())

@@ -24,3 +24,9 @@ def test_the_capture_benchmark_measures_a_real_graph(run_dir):
     # the maps timed are usable ones: the photographs are exposed as at the camera's default exposure, whatever
     # the bench's (at 0.1 s, 64 % of a 4 MP image saturated and no pixel was valid)
     assert r["maps_valid_fraction"] > 0.3, r["maps_valid_fraction"]
+    # every node's collections during the measured session, from its own Stats: lights, camera, separator, roughness
+    g = r["gc"]
+    assert {"lights", "cam0", "separator", "roughness"} <= set(g["per_node"]), g
+    assert all(len(v["collections"]) == 3 and min(v["collections"]) >= 0 and v["pauses_over_5_ms"] >= 0
+               for v in g["per_node"].values()), g
+    assert g["full_collections"] == sum(v["collections"][2] for v in g["per_node"].values())

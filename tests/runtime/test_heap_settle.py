@@ -46,7 +46,30 @@ def test_a_node_freezes_its_settled_heap_and_reports_its_collections(tmp_path):
     gc_stats = seen[-1]
     # the node's imports (numpy, pyzmq, msgpack, the runtime: >10 000 objects) are frozen, not walked again
     assert gc_stats["frozen"] > 10_000, gc_stats
-    # its own collection to settle is counted with the rest: a pause per generation, the longest one named
-    assert len(gc_stats["collections"]) == 3 and gc_stats["collections"][2] >= 1, gc_stats
-    assert gc_stats["longest_pause_ms"] > 0 and gc_stats["pauses_over_5_ms"] >= 0, gc_stats
+    # settled after on_start and once the graph was ready (a node on its own is ready at once); the collections
+    # Python started by itself are counted apart, per generation, with the longest pause
+    assert gc_stats["settles"] >= 2, gc_stats
+    assert len(gc_stats["collections"]) == 3 and gc_stats["longest_pause_ms"] >= 0, gc_stats
+    assert 0 <= gc_stats["pauses_over_5_ms"] <= sum(gc_stats["collections"]), gc_stats
     assert all(a["frozen"] <= b["frozen"] for a, b in zip(seen, seen[1:]))
+
+
+def test_gc_pauses_counts_each_collection_by_generation_but_not_the_runners_own():
+    import gc
+
+    from lightstage.nodes.runtime.node import GcPauses
+
+    pauses = GcPauses()
+    gc.callbacks.append(pauses.observe)
+    try:
+        gc.collect(0)
+        gc.collect(2)
+        pauses.settling = True  # the runner's collection to settle the heap
+        gc.collect()
+        pauses.settling = False
+    finally:
+        gc.callbacks.remove(pauses.observe)
+    summary = pauses.summary()
+    # (>= 1: Python may start a young collection of its own in between; a full one here is all but impossible)
+    assert summary["collections"][0] >= 1 and summary["collections"][2] == 1, summary
+    assert summary["longest_pause_ms"] > 0 and summary["pauses_over_5_ms"] <= 2

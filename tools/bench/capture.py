@@ -21,7 +21,9 @@ its frame published) and the light side (frame out -> next pattern latched: the 
 sequencer, the LED command); each session's slowest step is split the same way (``slowest_step``). Beside them, not part of the sum: the state's way out (latch -> announced). Also: drops on every subscription (reliable and latest), frames the
 simulator computed later than its sensor would have delivered them (``late_frames``: then the numbers
 include simulation time, and say so), and the time from the last photograph to the last camera's maps on
-disk with the lowest valid fraction among the cameras' maps (``--no-maps``: no roughness node). Beside them, in the same run, the machine's floor: a small message
+disk with the lowest valid fraction among the cameras' maps (``--no-maps``: no roughness node), and the
+garbage collections Python started by itself in each node during the measured sessions (``gc``: from each
+node's Stats; a full one can stall a step). Beside them, in the same run, the machine's floor: a small message
 to an idle process and back over raw pyzmq (:func:`wake_floor_ms`), the two hops every step needs. Prints a line per run, then one JSON line. Target: < 2 ms added per
 step, no drops.
 """
@@ -234,6 +236,27 @@ def _late_frames(client) -> int:
                for n in client.request("nodes") if n["type"] == "camera")
 
 
+def _gc_pauses(client) -> dict:
+    """Each node's garbage collections as its latest Stats count them (the runtime's ``extra.gc``)."""
+    return {n["name"]: ((n.get("stats") or {}).get("extra") or {}).get("gc") or {} for n in client.request("nodes")}
+
+
+def gc_during(before: dict, after: dict) -> dict:
+    """The collections Python started by itself in each node between two :func:`_gc_pauses` (full ones walk
+    what a process holds; see nodes/runtime/node.py): per node, collections per generation and pauses over
+    5 ms; and the longest pause of any node since it started (a maximum cannot be taken between two times)."""
+    per_node = {}
+    for name, a in after.items():
+        b = before.get(name) or {}
+        if "collections" not in a:
+            continue
+        per_node[name] = {"collections": [x - y for x, y in zip(a["collections"], b.get("collections", [0, 0, 0]))],
+                          "pauses_over_5_ms": a["pauses_over_5_ms"] - b.get("pauses_over_5_ms", 0)}
+    return {"per_node": per_node, "pauses_over_5_ms": sum(v["pauses_over_5_ms"] for v in per_node.values()),
+            "full_collections": sum(v["collections"][2] for v in per_node.values()),
+            "longest_pause_ms_since_start": max((a.get("longest_pause_ms", 0.0) for a in after.values()), default=0.0)}
+
+
 def run(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, readout_s: float,
         sessions: int = 1, maps: bool = True, exr_compression: str = "zip", timeout_s: float = 1800.0) -> dict:
     from lightstage.tools.client import GraphClient, GraphError
@@ -274,6 +297,7 @@ def run(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, re
             warm_s = time.monotonic() - t0
             time.sleep(2.5)  # the cameras' next Stats count the warm-up's late frames
             late_before = _late_frames(client)
+            gc_before = _gc_pauses(client)
             results = []
             for _ in range(sessions):
                 seen = []
@@ -286,6 +310,7 @@ def run(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, re
                 for sub in topic["subscribers"]:
                     drops["reliable" if sub["mode"] == "reliable" else "latest"] += sub["drops"]
             late = _late_frames(client) - late_before
+            gc_pauses = gc_during(gc_before, _gc_pauses(client))
         finally:
             if watch is not None:
                 watch.close()
@@ -304,7 +329,7 @@ def run(cameras: int, resolution: int, *, exposure_s: float, settle_s: float, re
     return {"cameras": cameras, "resolution": resolution, "maps": maps,
             "exr_compression": exr_compression if maps else None, "exposure_s": exposure_s, "settle_s": settle_s,
             "readout_s": readout_s, "warm_up_s": round(warm_s, 1), "sessions": results, **typical, "drops": drops,
-            "late_frames": late, "simulation_included": late > 0,
+            "late_frames": late, "simulation_included": late > 0, "gc": gc_pauses,
             "meets_target": typical["added_ms_mean"] < TARGET_MS and drops["reliable"] == 0 and drops["latest"] == 0
             and late == 0}
 
@@ -336,7 +361,8 @@ def main(argv=None) -> None:
               f"exposure late {r['first_exposure_late_ms']}, spread {r['camera_spread_ms']}, camera side "
               f"{r['camera_side_ms']}, light side {r['light_side_ms']}); last photograph -> maps {r['last_photo_to_maps_s']} s (valid "
               f"{r['maps_valid_fraction']}); drops "
-              f"{r['drops']}; late simulated frames {r['late_frames']}", file=sys.stderr)
+              f"{r['drops']}; late simulated frames {r['late_frames']}; garbage collections over 5 ms in the measured "
+              f"sessions {r['gc']['pauses_over_5_ms']} (full ones {r['gc']['full_collections']})", file=sys.stderr)
     print(json.dumps({"benchmark": "capture", "runs": runs, "floor_ms": floor, "target_added_ms_per_step": TARGET_MS,
                       "meets_target": all(r["meets_target"] for r in runs)}))
 
