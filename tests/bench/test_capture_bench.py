@@ -30,3 +30,17 @@ def test_the_capture_benchmark_measures_a_real_graph(run_dir):
     assert all(len(v["collections"]) == 3 and min(v["collections"]) >= 0 and v["pauses_over_5_ms"] >= 0
                for v in g["per_node"].values()), g
     assert g["full_collections"] == sum(v["collections"][2] for v in g["per_node"].values())
+
+
+def test_gc_during_counts_what_each_node_collected_between_two_stats():
+    from lightstage.tools.bench.capture import gc_during
+
+    before = {"lights": {"collections": [5, 1, 0], "pauses_over_5_ms": 0, "longest_pause_ms": 1.0},
+              "cam0": {"collections": [2, 0, 1], "pauses_over_5_ms": 1, "longest_pause_ms": 30.0}}
+    after = {"lights": {"collections": [9, 1, 1], "pauses_over_5_ms": 1, "longest_pause_ms": 40.0},
+             "cam0": {"collections": [2, 0, 1], "pauses_over_5_ms": 1, "longest_pause_ms": 30.0},
+             "old": {}}  # a node whose Stats carry no collections (an older runtime) is left out
+    g = gc_during(before, after)
+    assert g["per_node"] == {"lights": {"collections": [4, 0, 1], "pauses_over_5_ms": 1},
+                             "cam0": {"collections": [0, 0, 0], "pauses_over_5_ms": 0}}
+    assert g["pauses_over_5_ms"] == 1 and g["full_collections"] == 1 and g["longest_pause_ms_since_start"] == 40.0
