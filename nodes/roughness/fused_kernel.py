@@ -152,8 +152,8 @@ CHUNK = 256
 
 
 @jit
-def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, diff_read, i_full, sat, noise_k, modes, params, soft, tables,
-           out2, out3, albedo_out, flags_out, valid_out):
+def kernel(spec, diff, r0, r1, width, view, rays, decode, idx, diff_read, i_full, sat, noise_k, modes, params, soft,
+           tables, out2, out3, albedo_out, flags_out, valid_out):
     cells, members, shape_tab, diffuse_tab, aniso_tab, grids, f0, resolved_sigma = tables
     K = cells.shape[2]
     cells_flat = cells.reshape(-1)
