@@ -21,6 +21,37 @@ def test_estimate_bench_reports_both_kernels_both_thread_counts_and_the_floor(ca
     assert abs(row["without_specular_ratio_1_worker"] / (row["without_specular_1_worker_s"] / row["floor_1_worker_s"])
                - 1) < 0.02
     assert out["target_ratio"] == 2.0 and out["target_peak"] == 1.5 and isinstance(out["meets_target"], bool)
+    # the estimate with every byte in cache (a sample of the rows; of a 64^2 image, all of it) against the floor
+    c = row["in_cache"]
+    assert c["sample_px"] == 64 * 64 and c["last_level_cache_MB"] > 0 and c["estimate_s_per_MP"] > 0
+    assert abs(c["ratio_1_worker"] / (c["estimate_s_per_MP"] / (row["floor_1_worker_s"] / row["megapixels"])) - 1) < 0.02
+
+
+def test_row_sample_is_every_kth_row_seen_through_the_same_rays():
+    """The in-cache estimate's sample is the same pixels as the whole image's rows it takes, and its camera sees them
+    along the same rays (its K is derived, not the image's), so the estimate there does the image's work."""
+    import numpy as np
+
+    from lightstage.messages.geometry import view_vectors
+    from lightstage.nodes.camera.sim import SimCamera
+    from lightstage.nodes.roughness.estimate import Capture
+
+    h, w = 96, 40
+    cam = SimCamera(w, h)
+    rng = np.random.default_rng(1)
+    cap = Capture({"full": rng.random((h, w), np.float32)}, {"full": rng.random((h, w, 3), np.float32)}, cam.K,
+                  cam.pose)
+    s = estimate.row_sample(cap, 8)
+    k = h // 8
+    assert s.shape == (8, w) and s.specular["full"].flags.c_contiguous and s.diffuse["full"].flags.c_contiguous
+    taken = [r for r in range(h) if any(np.array_equal(cap.specular["full"][r], row) for row in s.specular["full"])]
+    assert len(taken) == 8 and np.all(np.diff(taken) == k)  # every k-th row, centred
+    assert taken[0] + taken[-1] in (h - 1, h - 2)
+    assert np.array_equal(s.diffuse["full"], cap.diffuse["full"][taken])
+    whole = view_vectors(cap.K, cap.pose, h, w)
+    mine = view_vectors(s.K, s.pose, 8, w)
+    assert np.allclose(mine, whole[taken], atol=1e-6)
+    assert not np.allclose(view_vectors(cap.K, cap.pose, 8, w), whole[taken], atol=1e-3)  # the image's K would not
 
 
 def test_floor_writes_each_map_at_the_dtype_the_estimator_writes():

@@ -23,7 +23,12 @@ says its ``specular_fraction``). Timed side by side, interleaved:
   ``fused.diffuse_read``) and writes every output once at its dtype (the
   least any implementation must move through memory), on
   one thread and on as many as the estimate's default; each estimate is
-  judged against the floor on as many threads.
+  judged against the floor on as many threads;
+* ``in_cache``: the estimate with every byte it touches in cache (every
+  k-th row of the photographs, ~65 000 pixels, 12.5 MB with its maps,
+  inside the last-level cache; one thread, :func:`in_cache`): what it costs
+  when memory costs nothing, against the floor. No arrangement of its
+  memory traffic can take it below that ratio.
 
 Peak memory is measured with tracemalloc (numpy reports its buffers there;
 the compiled kernel's own scratch, under 1 MB per thread at 4096 pixels a
@@ -36,6 +41,7 @@ with all cores and with one, peak <= 1.5x the inputs.
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import os
 import statistics
@@ -85,6 +91,63 @@ def floor_pass(capture: Capture, out_layout: dict, tile_px: int = 65536, workers
     return outs
 
 
+def last_level_cache_bytes(default: int = 32 << 20) -> int:
+    """The largest CPU cache's size (Linux sysfs), or ``default`` where it is not said."""
+    sizes = []
+    for f in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*/size"):
+        text = open(f).read().strip().upper()
+        unit = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}.get(text[-1:], 1)
+        sizes.append(int(text.rstrip("KMG")) * unit)
+    return max(sizes, default=default)
+
+
+def row_sample(cap: Capture, rows: int) -> Capture:
+    """Every k-th row of the photographs (k = height // rows, ``rows`` of them), as a capture of its own whose
+    camera sees the same rays: the same mix of pixels as the whole image in a fraction of its bytes. A row v'
+    of the sample is row r0 + k v' of the image, so the sample's camera has fy / k and
+    cy' = (cy - r0 - 1/2) / k + 1/2 (pixel centres at v + 1/2)."""
+    h, _ = cap.shape
+    rows = min(rows, h)
+    k = max(1, h // rows)
+    r0 = (h - k * (rows - 1) - 1) // 2
+    K = np.array(cap.K, float).copy()
+    K[1, 1] /= k
+    K[1, 2] = (K[1, 2] - r0 - 0.5) / k + 0.5
+
+    def take(a):
+        return np.ascontiguousarray(a[r0:r0 + k * (rows - 1) + 1:k])
+
+    return Capture({p: take(a) for p, a in cap.specular.items()}, {p: take(a) for p, a in cap.diffuse.items()}, K,
+                   cap.pose)
+
+
+def in_cache(cap: Capture, program, lut, repeats: int = 15, sample_px: int = 65536) -> dict:
+    """The estimate with every byte it touches in cache: a sample of the photographs' rows (:func:`row_sample`,
+    ~``sample_px`` pixels, the image's mix of pixels; 12.5 MB with its maps for the isotropic set, inside the
+    last-level cache) estimated on one thread right after estimating it, the fastest of ``repeats`` (the call's
+    fixed costs, a few per cent at this size, included).
+
+    Its time per pixel is what the estimate costs when memory costs it nothing: no arrangement of its reads and
+    writes can take the estimate below it (``measure`` sets it against the whole image's floor)."""
+    _, w = cap.shape
+    sample = row_sample(cap, max(1, sample_px // w))
+    res = estimate_maps(sample, program, lut, workers=1)
+    sample_bytes = (sum(a.nbytes for a in sample.specular.values()) + sum(a.nbytes for a in sample.diffuse.values())
+                    + sum(v.nbytes for v in res.maps.values()))
+    del res
+    times = []
+    for _ in range(repeats):
+        estimate_maps(sample, program, lut, workers=1)  # the sample's photographs and maps now in cache
+        t0 = time.perf_counter()
+        estimate_maps(sample, program, lut, workers=1)
+        times.append(time.perf_counter() - t0)
+    h_s, w_s = sample.shape
+    return {"sample_rows": h_s, "sample_px": h_s * w_s, "sample_bytes_MB": round(sample_bytes / 1e6, 1),
+            "last_level_cache_MB": round(last_level_cache_bytes() / 1e6, 1),
+            "sample_specular_fraction": round(float(np.mean(sample.specular["full"] > 0)), 3),
+            "estimate_s_per_MP": round(min(times) / (h_s * w_s / 1e6), 4)}
+
+
 def _seconds(t: float) -> float:
     """A time to 4 significant figures: fixed decimals would leave a 64^2 floor one or two digits."""
     return float(f"{t:.4g}")
@@ -131,6 +194,7 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
             t0 = time.perf_counter()
             estimate_maps(cap, program, lut, kernel="numpy")
             t_numpy.append(time.perf_counter() - t0)
+    cached = in_cache(cap, program, lut)
     tracemalloc.start()
     base, _ = tracemalloc.get_traced_memory()
     tracemalloc.reset_peak()
@@ -159,7 +223,10 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
             "numpy_over_fused": round(statistics.median(t_numpy) / est, 2) if t_numpy else None,
             "estimate_s_per_MP": round(est / (size * size / 1e6), 4),
             # inputs live before and after; the peak counts them plus outputs and temporaries
-            "peak_over_inputs": round((peak - base + input_bytes) / input_bytes, 2)}
+            "peak_over_inputs": round((peak - base + input_bytes) / input_bytes, 2),
+            # the estimate with every byte in cache (a sample of the same rows) against the floor from memory
+            "in_cache": {**cached, "ratio_1_worker": round(cached["estimate_s_per_MP"] / (flo / (size * size / 1e6)),
+                                                          2)}}
 
 
 LAYOUT = even_layout()
@@ -185,6 +252,10 @@ def main(argv=None) -> None:
               f"{r['ratio_1_worker']:.2f}; without specular signal {r['without_specular_ratio_1_worker']:.2f}, "
               f"specular stages {r['specular_stages_ns_per_specular_pixel']:.0f} ns a specular pixel)  "
               f"numpy path {r['numpy_s'] or float('nan'):.3f} s  peak {r['peak_over_inputs']:.2f}x inputs",
+              file=sys.stderr)
+        c = r["in_cache"]
+        print(f"        with every byte in cache (every {size // c['sample_rows']}th row, {c['sample_bytes_MB']} MB "
+              f"with its maps), one thread: {c['estimate_s_per_MP']:.3f} s/MP, {c['ratio_1_worker']:.2f}x the floor",
               file=sys.stderr)
     main_row = next((r for r in rows if r["size"] == 2048), rows[-1])
     judged = [r for r in rows if r["size"] >= 2048] or rows[-1:]
