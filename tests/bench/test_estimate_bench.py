@@ -21,10 +21,12 @@ def test_estimate_bench_reports_both_kernels_both_thread_counts_and_the_floor(ca
     assert abs(row["without_specular_ratio_1_worker"] / (row["without_specular_1_worker_s"] / row["floor_1_worker_s"])
                - 1) < 0.02
     assert out["target_ratio"] == 2.0 and out["target_peak"] == 1.5 and isinstance(out["meets_target"], bool)
-    # the estimate with every byte in cache (a sample of the rows; of a 64^2 image, all of it) against the floor
+    # the estimate with its photographs and maps in cache (a sample of the rows; of a 64^2 image, all of it)
+    # against the floor
     c = row["in_cache"]
     assert c["sample_px"] == 64 * 64 and c["last_level_cache_MB"] > 0 and c["estimate_s_per_MP"] > 0
-    assert abs(c["ratio_1_worker"] / (c["estimate_s_per_MP"] / (row["floor_1_worker_s"] / row["megapixels"])) - 1) < 0.02
+    floor_s_per_mp = row["floor_1_worker_s"] / row["megapixels"]
+    assert abs(c["ratio_1_worker"] / (c["estimate_s_per_MP"] / floor_s_per_mp) - 1) < 0.02
 
 
 def test_row_sample_is_every_kth_row_seen_through_the_same_rays():
@@ -40,7 +42,7 @@ def test_row_sample_is_every_kth_row_seen_through_the_same_rays():
     cam = SimCamera(w, h)
     rng = np.random.default_rng(1)
     cap = Capture({"full": rng.random((h, w), np.float32)}, {"full": rng.random((h, w, 3), np.float32)}, cam.K,
-                  cam.pose)
+                  cam.pose, saturated=rng.random((h, w)) > 0.5, linearity="nonlinear")
     s = estimate.row_sample(cap, 8)
     k = h // 8
     assert s.shape == (8, w) and s.specular["full"].flags.c_contiguous and s.diffuse["full"].flags.c_contiguous
@@ -48,6 +50,8 @@ def test_row_sample_is_every_kth_row_seen_through_the_same_rays():
     assert len(taken) == 8 and np.all(np.diff(taken) == k)  # every k-th row, centred
     assert taken[0] + taken[-1] in (h - 1, h - 2)
     assert np.array_equal(s.diffuse["full"], cap.diffuse["full"][taken])
+    # the per-pixel maps the capture carries are sampled with it, the rest kept
+    assert np.array_equal(s.saturated, cap.saturated[taken]) and s.linearity == "nonlinear"
     whole = view_vectors(cap.K, cap.pose, h, w)
     mine = view_vectors(s.K, s.pose, 8, w)
     assert np.allclose(mine, whole[taken], atol=1e-6)

@@ -24,11 +24,12 @@ says its ``specular_fraction``). Timed side by side, interleaved:
   least any implementation must move through memory), on
   one thread and on as many as the estimate's default; each estimate is
   judged against the floor on as many threads;
-* ``in_cache``: the estimate with every byte it touches in cache (every
+* ``in_cache``: the estimate with its photographs and maps in cache (every
   k-th row of the photographs, ~65 000 pixels, 12.5 MB with its maps,
-  inside the last-level cache; one thread, :func:`in_cache`): what it costs
-  when memory costs nothing, against the floor. No arrangement of its
-  memory traffic can take it below that ratio.
+  inside the last-level cache; one thread, :func:`in_cache`), against the
+  floor: what is left when memory is out of the picture, which no
+  rearrangement of how it moves its bytes between memory and cache can
+  remove.
 
 Peak memory is measured with tracemalloc (numpy reports its buffers there;
 the compiled kernel's own scratch, under 1 MB per thread at 4096 pixels a
@@ -41,6 +42,7 @@ with all cores and with one, peak <= 1.5x the inputs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import glob
 import json
 import os
@@ -95,17 +97,19 @@ def last_level_cache_bytes(default: int = 32 << 20) -> int:
     """The largest CPU cache's size (Linux sysfs), or ``default`` where it is not said."""
     sizes = []
     for f in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*/size"):
-        text = open(f).read().strip().upper()
+        with open(f) as fh:
+            text = fh.read().strip().upper()
         unit = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}.get(text[-1:], 1)
         sizes.append(int(text.rstrip("KMG")) * unit)
     return max(sizes, default=default)
 
 
 def row_sample(cap: Capture, rows: int) -> Capture:
-    """Every k-th row of the photographs (k = height // rows, ``rows`` of them), as a capture of its own whose
-    camera sees the same rays: the same mix of pixels as the whole image in a fraction of its bytes. A row v'
-    of the sample is row r0 + k v' of the image, so the sample's camera has fy / k and
-    cy' = (cy - r0 - 1/2) / k + 1/2 (pixel centres at v + 1/2)."""
+    """Every k-th row of the capture (k = height // rows, ``rows`` of them: its photographs and per-pixel maps,
+    the rest as it is), as a capture of its own whose camera sees the same rays: the same mix of pixels as the
+    whole image in a fraction of its bytes. A row v' of the sample is row r0 + k v' of the image, so the
+    sample's camera has fy / k and cy' = (cy - r0 - 1/2) / k + 1/2 (pixel centres at v + 1/2); the
+    normalised image coordinates are unchanged, and so is what a lens distortion does to them."""
     h, _ = cap.shape
     rows = min(rows, h)
     k = max(1, h // rows)
@@ -117,18 +121,21 @@ def row_sample(cap: Capture, rows: int) -> Capture:
     def take(a):
         return np.ascontiguousarray(a[r0:r0 + k * (rows - 1) + 1:k])
 
-    return Capture({p: take(a) for p, a in cap.specular.items()}, {p: take(a) for p, a in cap.diffuse.items()}, K,
-                   cap.pose)
+    return dataclasses.replace(cap, specular={p: take(a) for p, a in cap.specular.items()},
+                               diffuse={p: take(a) for p, a in cap.diffuse.items()}, K=K,
+                               saturated=None if cap.saturated is None else take(cap.saturated),
+                               scale_map=None if cap.scale_map is None else take(cap.scale_map))
 
 
 def in_cache(cap: Capture, program, lut, repeats: int = 15, sample_px: int = 65536) -> dict:
-    """The estimate with every byte it touches in cache: a sample of the photographs' rows (:func:`row_sample`,
+    """The estimate with its photographs and maps in cache: a sample of the photographs' rows (:func:`row_sample`,
     ~``sample_px`` pixels, the image's mix of pixels; 12.5 MB with its maps for the isotropic set, inside the
     last-level cache) estimated on one thread right after estimating it, the fastest of ``repeats`` (the call's
     fixed costs, a few per cent at this size, included).
 
-    Its time per pixel is what the estimate costs when memory costs it nothing: no arrangement of its reads and
-    writes can take the estimate below it (``measure`` sets it against the whole image's floor)."""
+    Its time per pixel is what the estimate costs with its bytes already in cache rather than in memory
+    (``measure`` sets it against the whole image's floor): if that is far above the floor, rearranging how the
+    estimate moves its bytes between memory and cache cannot close the gap; only fewer operations can."""
     _, w = cap.shape
     sample = row_sample(cap, max(1, sample_px // w))
     res = estimate_maps(sample, program, lut, workers=1)
@@ -224,7 +231,7 @@ def measure(size: int, repeats: int, program, lut, numpy_repeats: int = 1, scene
             "estimate_s_per_MP": round(est / (size * size / 1e6), 4),
             # inputs live before and after; the peak counts them plus outputs and temporaries
             "peak_over_inputs": round((peak - base + input_bytes) / input_bytes, 2),
-            # the estimate with every byte in cache (a sample of the same rows) against the floor from memory
+            # the estimate with its photographs and maps in cache (a sample of the same rows) against the floor
             "in_cache": {**cached, "ratio_1_worker": round(cached["estimate_s_per_MP"] / (flo / (size * size / 1e6)),
                                                           2)}}
 
@@ -254,9 +261,9 @@ def main(argv=None) -> None:
               f"numpy path {r['numpy_s'] or float('nan'):.3f} s  peak {r['peak_over_inputs']:.2f}x inputs",
               file=sys.stderr)
         c = r["in_cache"]
-        print(f"        with every byte in cache (every {size // c['sample_rows']}th row, {c['sample_bytes_MB']} MB "
-              f"with its maps), one thread: {c['estimate_s_per_MP']:.3f} s/MP, {c['ratio_1_worker']:.2f}x the floor",
-              file=sys.stderr)
+        print(f"        with its photographs and maps in cache (1 row in {size // c['sample_rows']}, "
+              f"{c['sample_bytes_MB']} MB with its maps), one thread: {c['estimate_s_per_MP']:.3f} s/MP, "
+              f"{c['ratio_1_worker']:.2f}x the floor", file=sys.stderr)
     main_row = next((r for r in rows if r["size"] == 2048), rows[-1])
     judged = [r for r in rows if r["size"] >= 2048] or rows[-1:]
     per_mp = [r["estimate_s_per_MP"] for r in rows]
